@@ -1,0 +1,175 @@
+"""The integrated controller of Fig. 4: host task -> JPC buffer -> safety filter -> integrator,
+with the replan mechanism of Sec. III-C. One `step` is one tick of tau; it does no I/O."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .dynamics import TAU, step_joints
+from .geometry import CriticalPair, DistanceModel, Obstacle
+from .human import HumanPose, HumanShape, VelocityEstimator, human_capsules
+from .jpc import JerkBuffer, JerkPlanner, Plan
+from .robot import RobotModel
+from .safety import IndexParams, make_filter
+from .tasks import Task, make_task
+
+
+@dataclass
+class ControllerConfig:
+    """algorithm: jssa | ssa | none; tau (s); host_delay (s): the host's (unknown to the
+    controller) time to answer a replan request."""
+
+    algorithm: str = "jssa"
+    params: IndexParams = field(default_factory=IndexParams)
+    tau: float = TAU
+    host_delay: float = 0.1
+
+
+@dataclass
+class Tick:
+    """What one tick did (telemetry; the controller keeps no history)."""
+
+    k: int
+    t: float                 # time at the start of the tick (s)
+    q: np.ndarray            # joint state after the tick (rad, rad/s, rad/s^2)
+    dq: np.ndarray
+    ddq: np.ndarray
+    u_nominal: np.ndarray    # rad/s^3
+    u: np.ndarray            # the command that was integrated (rad/s^3)
+    pair: CriticalPair
+    d: float
+    d_dot: float
+    d_ddot: float
+    phi: float
+    active: bool
+    infeasible: bool
+    rel_velocity: float
+    rel_acceleration: float
+    internal_replan: bool
+    host_replan: bool
+    safety_time_s: float     # critical pair + filter
+    step_time_s: float       # the whole tick
+    human_segments: np.ndarray
+
+
+class Controller:
+    """JPC + safety filter for one robot among humans and static obstacles."""
+
+    def __init__(self, robot: RobotModel, task: Task | str = "home", config: ControllerConfig | None = None,
+                 obstacles: list[Obstacle] = (), human_shape: HumanShape | None = None,
+                 start: np.ndarray | None = None, waypoints=None, segment_time: float = 1.0):
+        self.robot = robot
+        self.config = config or ControllerConfig()
+        self.human_shape = human_shape or HumanShape()
+        self.distance = DistanceModel(robot, self.human_shape.radii, obstacles)
+        self.planner = JerkPlanner(robot.limits, self.config.tau, robot.plan_speed_scale, robot.min_segment_time)
+        self.task = task if isinstance(task, Task) else make_task(task, robot, self.planner, waypoints, segment_time)
+        self.filter = make_filter(self.config.algorithm, robot, self.config.params, self.config.tau)
+        self.buffer = JerkBuffer(robot.nq)
+        self.velocity = VelocityEstimator()
+        self.start = robot.home.copy() if start is None else np.asarray(start, dtype=float)
+        self.reset()
+
+    # ---- configuration ------------------------------------------------------------------------
+    def set_algorithm(self, name: str, params: IndexParams | None = None) -> None:
+        """Swap the safety filter (a bad name or parameter raises and changes nothing)."""
+        params = params or self.config.params
+        new = make_filter(name, self.robot, params, self.config.tau)
+        self.filter = new
+        self.config.algorithm = name
+        self.config.params = params
+
+    def set_params(self, params: IndexParams) -> None:
+        self.set_algorithm(self.config.algorithm, params)
+
+    def reset(self, q: np.ndarray | None = None) -> None:
+        """Arm at rest at q (default: the start posture), empty buffer, a host plan requested."""
+        n = self.robot.nq
+        self.q = (self.start if q is None else np.asarray(q, dtype=float)).copy()
+        self.dq = np.zeros(n)
+        self.ddq = np.zeros(n)
+        self.k = 0
+        self.buffer.clear()
+        self.velocity.reset()
+        self.was_active = False
+        self.host_due: float | None = 0.0
+        self.triggers = 0
+        self.infeasible_count = 0
+        self.internal_replans = 0
+        self.host_replans = 0
+        self._prev_segments: np.ndarray | None = None
+
+    @property
+    def state(self) -> np.ndarray:
+        """[q; dq; ddq] as a 3 x n array."""
+        return np.vstack([self.q, self.dq, self.ddq])
+
+    def stop(self) -> None:
+        """Bring the arm to rest with bounded jerk (the internal replan), dropping the plan."""
+        self.buffer.load(Plan(self.planner.stop(self.state)))
+        self.host_due = None
+
+    # ---- one tick -----------------------------------------------------------------------------
+    def step(self, pose: HumanPose) -> Tick:
+        """One tick: host, buffer, human estimate, critical pair, safety filter, integration,
+        replan logic."""
+        t0 = time.perf_counter()
+        tau = self.config.tau
+        t = self.k * tau
+        hand = None if pose.right_hand is None else np.asarray(pose.right_hand, dtype=float)
+
+        # human: capsules and the velocity of their endpoints (for the prediction (4))
+        segments = human_capsules(pose, self.human_shape)
+        vel = self.velocity.update(segments, tau)
+        hand_speed = float(np.linalg.norm(vel[2, 1]))
+
+        # host: a plan when asked for (after its delay), or the next one when the buffer is done
+        host_replan = False
+        if self.buffer.remaining == 0 and self.buffer.plan.ticks > 0 and self.host_due is None:
+            self.task.finished_plan(self.buffer.plan)
+            self.buffer.clear()
+            self.host_due = t
+        if self.task.wants_replan(self.state, hand, hand_speed) and self.host_due is None:
+            self.host_due = t + self.config.host_delay
+        if self.host_due is not None and t >= self.host_due - 1e-12:
+            plan = self.task.plan(self.state, hand)
+            self.host_due = None
+            if plan is not None:
+                self.buffer.load(plan)
+                host_replan = True
+                self.host_replans += 1
+
+        u_nom = self.buffer.pop()
+
+        # safety: the critical pair at x_k, then the filter
+        t1 = time.perf_counter()
+        self.robot.forward(self.q)
+        pair = self.distance.critical_pair(segments, vel)
+        out = self.filter(self.q, self.dq, self.ddq, u_nom, pair)
+        t2 = time.perf_counter()
+
+        self.q, self.dq, self.ddq = step_joints(self.q, self.dq, self.ddq, out.u, tau)
+
+        internal_replan = False
+        if out.active and not self.was_active:
+            self.triggers += 1
+        if self.was_active and not out.active:
+            # back in the safe set: come to rest where we are, ask the host for a new plan
+            self.buffer.load(Plan(self.planner.stop(self.state)))
+            self.host_due = t + tau + self.config.host_delay
+            internal_replan = True
+            self.internal_replans += 1
+        self.was_active = out.active
+        if out.infeasible:
+            self.infeasible_count += 1
+        self.k += 1
+        return Tick(
+            k=self.k - 1, t=t, q=self.q, dq=self.dq, ddq=self.ddq, u_nominal=u_nom, u=out.u, pair=pair,
+            d=out.d, d_dot=out.d_dot, d_ddot=out.d_ddot, phi=out.phi, active=out.active,
+            infeasible=out.infeasible, rel_velocity=out.rel_velocity, rel_acceleration=out.rel_acceleration,
+            internal_replan=internal_replan, host_replan=host_replan, safety_time_s=t2 - t1,
+            step_time_s=time.perf_counter() - t0, human_segments=segments,
+        )

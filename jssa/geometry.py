@@ -1,0 +1,196 @@
+"""Geometry and distance: the critical pair, the closest pair of points between the robot's
+capsules and every agent (human capsules, static boxes and capsules; paper Sec. III-B).
+
+All pairs go through one pinocchio GeometryModel of coal shapes, so the distances of the 30+
+pairs are computed in C++ in one call; only the closest pair is read back into Python.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from .human import HUMAN_CAPSULE_NAMES
+from .robot import RobotModel
+
+OBSTACLE_ID_OFFSET = 7
+"""Agent ids: 1..6 are the human capsules (paper's ids), 7, 8, ... the static obstacles in order."""
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A static agent (paper eq. 2). Box: `center` and full `size` (m), axis-aligned.
+    Capsule: axis from `a` to `b` (m) and `radius` (m)."""
+
+    kind: str  # "box" | "capsule"
+    center: np.ndarray | None = None
+    size: np.ndarray | None = None
+    a: np.ndarray | None = None
+    b: np.ndarray | None = None
+    radius: float = 0.0
+
+
+@dataclass
+class CriticalPair:
+    """The closest robot/agent pair of points.
+
+    `distance` is the signed surface distance (m, negative when penetrating). `robot_point` (M)
+    and `agent_point` (H) are the closest points on the two axes (on the box surface for a box),
+    so |M - H| = distance + radius_sum. M is also given in its joint's frame (`point_in_joint`),
+    since the safety filter needs its kinematics. `robot_surface` / `agent_surface` are the
+    witness points on the surfaces (for display).
+    """
+
+    distance: float
+    robot_link: int
+    agent_id: int
+    joint_id: int
+    point_in_joint: np.ndarray
+    robot_point: np.ndarray
+    agent_point: np.ndarray
+    agent_velocity: np.ndarray
+    radius_sum: float
+    robot_surface: np.ndarray
+    agent_surface: np.ndarray
+
+    @property
+    def agent_is_human(self) -> bool:
+        return self.agent_id < OBSTACLE_ID_OFFSET
+
+
+_Z = np.array([0.0, 0.0, 1.0])
+_IDENTITY_Q = pin.Quaternion(1.0, 0.0, 0.0, 0.0)
+
+
+def segment_placement(a: np.ndarray, b: np.ndarray) -> pin.SE3:
+    """Placement of a coal capsule (centred, along its local z) whose axis runs from a to b."""
+    axis = b - a
+    if float(axis @ axis) < 1e-24:
+        return pin.SE3(np.eye(3), 0.5 * (a + b))
+    return pin.SE3(pin.Quaternion.FromTwoVectors(_Z, axis), 0.5 * (a + b))
+
+
+def segment_closest_points(p1, q1, p2, q2) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Closest points of segments [p1, q1] and [p2, q2] (closed form, handles parallel and
+    degenerate segments). Returns (c1, c2, s, t) with c1 = p1 + s (q1 - p1), c2 = p2 + t (q2 - p2)."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e, f = d1 @ d1, d2 @ d2, d2 @ r
+    eps = 1e-12
+    if a <= eps and e <= eps:
+        return p1.copy(), p2.copy(), 0.0, 0.0
+    if a <= eps:
+        s, t = 0.0, float(np.clip(f / e, 0.0, 1.0))
+    else:
+        c = d1 @ r
+        if e <= eps:
+            t, s = 0.0, float(np.clip(-c / a, 0.0, 1.0))
+        else:
+            b = d1 @ d2
+            denom = a * e - b * b
+            s = float(np.clip((b * f - c * e) / denom, 0.0, 1.0)) if denom > eps else 0.0
+            t = (b * s + f) / e
+            if t < 0.0:
+                t, s = 0.0, float(np.clip(-c / a, 0.0, 1.0))
+            elif t > 1.0:
+                t, s = 1.0, float(np.clip((b - c) / a, 0.0, 1.0))
+    return p1 + s * d1, p2 + t * d2, s, t
+
+
+class DistanceModel:
+    """Every robot capsule against every agent, in one pinocchio GeometryModel."""
+
+    def __init__(self, robot: RobotModel, human_radii: np.ndarray, obstacles: list[Obstacle] = ()):
+        self.robot = robot
+        gm = pin.GeometryModel()
+        self.robot_geoms: list[int] = []
+        for cap, joint, (a, b) in zip(robot.capsules, robot.capsule_joint, robot.capsule_in_joint):
+            shape = coal.Capsule(cap.radius, float(np.linalg.norm(b - a)))
+            obj = pin.GeometryObject(f"robot_{cap.id}_{cap.name}", joint, segment_placement(a, b), shape)
+            self.robot_geoms.append(gm.addGeometryObject(obj))
+        self.human_geoms: list[int] = []
+        self.human_radii = np.asarray(human_radii, dtype=float)
+        self._human_shapes = []
+        for i, r in enumerate(self.human_radii):
+            shape = coal.Capsule(float(r), 0.0)  # length set per pose
+            self._human_shapes.append(shape)
+            obj = pin.GeometryObject(f"human_{i + 1}_{HUMAN_CAPSULE_NAMES[i]}", 0, pin.SE3.Identity(), shape)
+            self.human_geoms.append(gm.addGeometryObject(obj))
+        self.obstacles = list(obstacles)
+        self.obstacle_geoms: list[int] = []
+        for k, ob in enumerate(self.obstacles):
+            if ob.kind == "box":
+                shape, M = coal.Box(*[float(s) for s in ob.size]), pin.SE3(np.eye(3), np.asarray(ob.center, float))
+            else:
+                a, b = np.asarray(ob.a, float), np.asarray(ob.b, float)
+                shape, M = coal.Capsule(float(ob.radius), float(np.linalg.norm(b - a))), segment_placement(a, b)
+            obj = pin.GeometryObject(f"obstacle_{k + 1}_{ob.kind}", 0, M, shape)
+            self.obstacle_geoms.append(gm.addGeometryObject(obj))
+        # pair table: (robot index, agent id, agent radius)
+        self.pair_info: list[tuple[int, int, float]] = []
+        for ri, rg in enumerate(self.robot_geoms):
+            for hi, hg in enumerate(self.human_geoms):
+                gm.addCollisionPair(pin.CollisionPair(rg, hg))
+                self.pair_info.append((ri, hi + 1, float(self.human_radii[hi])))
+            for k, og in enumerate(self.obstacle_geoms):
+                gm.addCollisionPair(pin.CollisionPair(rg, og))
+                ob = self.obstacles[k]
+                self.pair_info.append((ri, OBSTACLE_ID_OFFSET + k, ob.radius if ob.kind == "capsule" else 0.0))
+        self.geom_model = gm
+        self.geom_data = gm.createData()
+
+    def set_human(self, segments: np.ndarray) -> None:
+        """Pose the six human capsules from their world endpoints, shape (6, 2, 3) (m)."""
+        oMg = self.geom_data.oMg
+        axes = segments[:, 1] - segments[:, 0]
+        halves = 0.5 * np.sqrt(np.einsum("ij,ij->i", axes, axes))
+        centres = 0.5 * (segments[:, 0] + segments[:, 1])
+        for i, g in enumerate(self.human_geoms):
+            shape = self._human_shapes[i]
+            half = float(halves[i])
+            if shape.halfLength != half:  # the right arm stretches with the hand
+                shape.halfLength = half
+                shape.computeLocalAABB()
+            rot = pin.Quaternion.FromTwoVectors(_Z, axes[i]) if half > 1e-12 else _IDENTITY_Q
+            oMg[g] = pin.SE3(rot, centres[i])
+
+    def critical_pair(self, human_segments: np.ndarray, human_velocity: np.ndarray) -> CriticalPair:
+        """The closest pair over all robot x agent pairs, for the placements of the last
+        `robot.forward(q)` call and the given human capsules (6, 2, 3) and their endpoint
+        velocities (6, 2, 3) (m, m/s)."""
+        robot = self.robot
+        pin.updateGeometryPlacements(robot.model, robot.data, self.geom_model, self.geom_data)
+        self.set_human(human_segments)
+        k = pin.computeDistances(self.geom_model, self.geom_data)
+        res = self.geom_data.distanceResults[k]
+        ri, agent_id, agent_r = self.pair_info[k]
+        cap = robot.capsules[ri]
+        n = np.asarray(res.normal)
+        surf_r, surf_a = res.getNearestPoint1(), res.getNearestPoint2()
+        M = surf_r - cap.radius * n
+        H = surf_a + agent_r * n
+        joint = robot.capsule_joint[ri]
+        if agent_id < OBSTACLE_ID_OFFSET:
+            a, b = human_segments[agent_id - 1]
+            ab = b - a
+            L2 = float(ab @ ab)
+            s = float(np.clip((H - a) @ ab / L2, 0.0, 1.0)) if L2 > 1e-12 else 0.0
+            va, vb = human_velocity[agent_id - 1]
+            vH = va + s * (vb - va)
+        else:
+            vH = np.zeros(3)
+        return CriticalPair(
+            distance=float(res.min_distance),
+            robot_link=cap.id,
+            agent_id=agent_id,
+            joint_id=joint,
+            point_in_joint=robot.data.oMi[joint].actInv(M),
+            robot_point=M,
+            agent_point=H,
+            agent_velocity=vH,
+            radius_sum=cap.radius + agent_r,
+            robot_surface=surf_r,
+            agent_surface=surf_a,
+        )

@@ -1,0 +1,122 @@
+"""The human: six capsules posed by the body's floor position and heading, an optional right-hand
+target, and the velocity estimate that feeds the constant-velocity prediction (paper eq. 4)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+HUMAN_CAPSULE_NAMES = ("head", "core_body", "right_arm", "left_arm", "right_leg", "left_leg")
+"""Capsule i has the paper's id i + 1 (Fig. 6: 1 head, 2 core body, 3 right arm, ...)."""
+
+RIGHT_ARM = 2  # index of the right arm capsule (paper id 3)
+
+
+@dataclass(frozen=True)
+class HumanShape:
+    """Capsules of an adult about 1.75 m tall, in the body frame (x forward, y left, z up; m).
+
+    `segments[i]` = (a, b) of capsule i; `radii[i]` its radius. The right arm runs from the right
+    shoulder to the right hand; `reach` is the longest shoulder-hand distance (m).
+    """
+
+    segments: np.ndarray = field(default_factory=lambda: np.array([
+        [[0.0, 0.0, 1.63], [0.0, 0.0, 1.63]],       # 1 head (a sphere)
+        [[0.0, 0.0, 1.00], [0.0, 0.0, 1.36]],       # 2 core body, hip to chest
+        [[0.0, -0.20, 1.44], [0.05, -0.26, 0.82]],  # 3 right arm, shoulder to hand
+        [[0.0, 0.20, 1.44], [0.05, 0.26, 0.82]],    # 4 left arm
+        [[0.0, -0.10, 0.90], [0.0, -0.12, 0.08]],   # 5 right leg, hip to ankle
+        [[0.0, 0.10, 0.90], [0.0, 0.12, 0.08]],     # 6 left leg
+    ]))
+    radii: np.ndarray = field(default_factory=lambda: np.array([0.12, 0.17, 0.055, 0.055, 0.075, 0.075]))
+    reach: float = 0.65
+
+    @property
+    def right_shoulder(self) -> np.ndarray:
+        return self.segments[RIGHT_ARM, 0]
+
+
+@dataclass
+class HumanPose:
+    """Where the human is: body position on the floor (m), heading yaw (rad, about +z; 0 faces +x)
+    and, optionally, the right hand's world position (m)."""
+
+    x: float
+    y: float
+    yaw: float
+    right_hand: np.ndarray | None = None
+
+
+def body_rotation(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def shoulder_world(pose: HumanPose, shape: HumanShape) -> np.ndarray:
+    """World position of the right shoulder (m)."""
+    return body_rotation(pose.yaw) @ shape.right_shoulder + np.array([pose.x, pose.y, 0.0])
+
+
+def clamp_hand(pose: HumanPose, shape: HumanShape, hand: np.ndarray) -> np.ndarray:
+    """The nearest hand position within reach of the right shoulder and above the floor (m)."""
+    shoulder = shoulder_world(pose, shape)
+    r = hand - shoulder
+    n = float(np.linalg.norm(r))
+    if n > shape.reach:
+        hand = shoulder + r * (shape.reach / n)
+    hand = hand.copy()
+    hand[2] = max(hand[2], shape.radii[RIGHT_ARM])
+    return hand
+
+
+def human_capsules(pose: HumanPose, shape: HumanShape, out: np.ndarray | None = None) -> np.ndarray:
+    """World endpoints of the six capsules, shape (6, 2, 3) (m).
+
+    The right arm capsule ends at `pose.right_hand` when one is given (clamped within reach).
+    """
+    R = body_rotation(pose.yaw)
+    origin = np.array([pose.x, pose.y, 0.0])
+    seg = shape.segments @ R.T + origin
+    if pose.right_hand is not None:
+        seg[RIGHT_ARM, 1] = clamp_hand(pose, shape, np.asarray(pose.right_hand, dtype=float))
+    if out is not None:
+        out[...] = seg
+        return out
+    return seg
+
+
+class VelocityEstimator:
+    """Velocity of the capsule endpoints from successive samples (m/s).
+
+    A first-order low-pass filter of the finite difference, with time constant `time_constant`
+    (s), each component clipped to +-`max_speed` (m/s). The first sample gives zero velocity (no
+    jump: design note 3); a sample that moves the body further than `max_speed * dt` is a teleport
+    (a reset or a new scenario) and restarts the estimate at zero.
+    """
+
+    def __init__(self, time_constant: float = 0.04, max_speed: float = 3.0):
+        self.time_constant = time_constant
+        self.max_speed = max_speed
+        self.prev: np.ndarray | None = None
+        self.velocity = np.zeros((6, 2, 3))
+
+    def reset(self) -> None:
+        self.prev = None
+        self.velocity[...] = 0.0
+
+    def update(self, points: np.ndarray, dt: float) -> np.ndarray:
+        """Feed the endpoints of a new sample, taken dt (s) after the previous one."""
+        if self.prev is None:
+            self.prev = points.copy()
+            self.velocity[...] = 0.0
+            return self.velocity
+        raw = (points - self.prev) / dt
+        self.prev[...] = points
+        if np.max(np.abs(raw)) > 10.0 * self.max_speed:
+            self.velocity[...] = 0.0
+            return self.velocity
+        np.clip(raw, -self.max_speed, self.max_speed, out=raw)
+        alpha = dt / (dt + self.time_constant)
+        self.velocity += alpha * (raw - self.velocity)
+        return self.velocity

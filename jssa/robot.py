@@ -1,0 +1,176 @@
+"""The robot: a pinocchio model of the URDF, its limits, its collision capsules, and the
+kinematics of a point on a link up to the jerk (paper eq. 10)."""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+ASSETS = Path(__file__).resolve().parent.parent / "assets"
+DEFAULT_ROBOT = ASSETS / "lrmate200id7l.toml"
+
+
+@dataclass(frozen=True)
+class Capsule:
+    """A capsule on a robot link: axis from a to b in the frame of `link` (m), radius (m)."""
+
+    id: int
+    name: str
+    link: str
+    a: np.ndarray
+    b: np.ndarray
+    radius: float
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Joint limits, all in radians: position (lower, upper), velocity, acceleration, jerk."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    jerk: np.ndarray
+
+
+@dataclass
+class PointKinematics:
+    """State of a material point of a link, all in the world frame.
+
+    p (m), v (m/s), a (m/s^2); J (3 x n) maps joint velocity to v and joint jerk to point jerk;
+    drift (m/s^3) is the point jerk at zero joint jerk, J-ddot theta-dot + 2 J-dot theta-ddot.
+    """
+
+    p: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    J: np.ndarray
+    drift: np.ndarray
+
+
+class RobotModel:
+    """A serial arm loaded from a URDF plus a TOML file of the limits the URDF cannot hold."""
+
+    def __init__(self, config_path: Path | str = DEFAULT_ROBOT):
+        config_path = Path(config_path)
+        with open(config_path, "rb") as f:
+            cfg = tomllib.load(f)
+        self.config_path = config_path
+        self.urdf_path = (config_path.parent / cfg["urdf"]).resolve()
+        self.model = pin.buildModelFromUrdf(str(self.urdf_path))
+        self.data = self.model.createData()
+        self.nq = self.model.nq
+        if not self.model.existFrame(cfg["tool_frame"]):
+            raise ValueError(f"{config_path}: tool_frame {cfg['tool_frame']!r} is not a frame of the URDF")
+        self.tool_frame_id = self.model.getFrameId(cfg["tool_frame"])
+        self.home = np.radians(np.asarray(cfg["home_deg"], dtype=float))
+        lim = cfg["limits"]
+        self.limits = Limits(
+            lower=self.model.lowerPositionLimit.copy(),
+            upper=self.model.upperPositionLimit.copy(),
+            velocity=self.model.velocityLimit.copy(),
+            acceleration=np.radians(np.asarray(lim["acceleration"], dtype=float)),
+            jerk=np.radians(np.asarray(lim["jerk"], dtype=float)),
+        )
+        planner = cfg.get("planner", {})
+        self.plan_speed_scale = float(planner.get("speed_scale", 0.5))
+        self.min_segment_time = float(planner.get("min_segment_time", 0.4))
+        self.capsules = [
+            Capsule(
+                id=int(c["id"]),
+                name=str(c["name"]),
+                link=str(c["link"]),
+                a=np.asarray(c["a"], dtype=float),
+                b=np.asarray(c["b"], dtype=float),
+                radius=float(c["radius"]),
+            )
+            for c in cfg["capsules"]
+        ]
+        for c in self.capsules:
+            if not self.model.existFrame(c.link):
+                raise ValueError(f"{config_path}: capsule {c.name!r} hangs from unknown link {c.link!r}")
+        # Each capsule is expressed in its link frame; kinematics needs the parent joint and the
+        # capsule ends in that joint's frame.
+        self.capsule_joint = []
+        self.capsule_in_joint: list[tuple[np.ndarray, np.ndarray]] = []
+        for c in self.capsules:
+            frame = self.model.frames[self.model.getFrameId(c.link)]
+            self.capsule_joint.append(frame.parentJoint)
+            self.capsule_in_joint.append((frame.placement.act(c.a), frame.placement.act(c.b)))
+        self.link_frame_ids = {name: self.model.getFrameId(name) for name in
+                               [f.name for f in self.model.frames]}
+        self._placement = pin.SE3.Identity()
+
+    # ---- forward kinematics -------------------------------------------------------------------
+    def forward(self, q: np.ndarray) -> None:
+        """Joint and frame placements for q (rad), kept in self.data."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+
+    def tool_position(self, q: np.ndarray) -> np.ndarray:
+        """World position of the tool tip (m)."""
+        self.forward(q)
+        return self.data.oMf[self.tool_frame_id].translation.copy()
+
+    def capsule_segments(self, q: np.ndarray | None = None) -> np.ndarray:
+        """World endpoints of every robot capsule, shape (n_capsules, 2, 3) (m).
+
+        Uses the placements of the last `forward` call when q is None.
+        """
+        if q is not None:
+            self.forward(q)
+        out = np.empty((len(self.capsules), 2, 3))
+        for i, (j, (a, b)) in enumerate(zip(self.capsule_joint, self.capsule_in_joint)):
+            M = self.data.oMi[j]
+            out[i, 0] = M.act(a)
+            out[i, 1] = M.act(b)
+        return out
+
+    # ---- point kinematics (eq. 10) ----------------------------------------------------------
+    def point_kinematics(
+        self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, joint_id: int, point_in_joint: np.ndarray
+    ) -> PointKinematics:
+        """Position, velocity, acceleration, Jacobian and jerk drift of a point fixed to a joint's
+        body (eq. 10: j = J-ddot theta-dot + 2 J-dot theta-ddot + J u).
+
+        With a(q, dq, ddq) the point's classic acceleration, the point jerk is
+        da/dt = a_q dq + a_dq ddq + a_ddq u, so J = a_ddq and drift = a_q dq + a_dq ddq; since a is
+        quadratic in dq, a = J ddq + a_dq dq / 2. All from pinocchio's analytic derivatives.
+        """
+        model, data = self.model, self.data
+        pin.computeForwardKinematicsDerivatives(model, data, q, dq, ddq)
+        self._placement.translation = point_in_joint
+        _, a_q, a_dq, a_ddq = pin.getPointClassicAccelerationDerivatives(
+            model, data, joint_id, self._placement, pin.LOCAL_WORLD_ALIGNED
+        )
+        p = data.oMi[joint_id].act(point_in_joint)
+        J = a_ddq
+        return PointKinematics(
+            p=p, v=J @ dq, a=J @ ddq + 0.5 * (a_dq @ dq), J=J, drift=a_q @ dq + a_dq @ ddq
+        )
+
+    def inverse_kinematics_position(
+        self, target: np.ndarray, q0: np.ndarray, iters: int = 100, tol: float = 1e-4
+    ) -> tuple[np.ndarray, float]:
+        """Tool-tip position IK by damped least squares from q0, clamped to the joint range.
+
+        Returns (q, residual distance in m). The orientation is left free; a small pull toward q0
+        keeps the posture.
+        """
+        q = q0.copy()
+        lo, hi = self.limits.lower, self.limits.upper
+        err_norm = np.inf
+        for _ in range(iters):
+            pin.framesForwardKinematics(self.model, self.data, q)
+            err = target - self.data.oMf[self.tool_frame_id].translation
+            err_norm = float(np.linalg.norm(err))
+            if err_norm < tol:
+                break
+            J = pin.computeFrameJacobian(self.model, self.data, q, self.tool_frame_id,
+                                         pin.LOCAL_WORLD_ALIGNED)[:3]
+            dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(3), err)
+            q = np.clip(q + dq, lo, hi)
+        return q, err_norm

@@ -1,0 +1,397 @@
+"""Safety index and safe control: the jerk-based safe set algorithm (paper Sec. III) and the
+baselines behind the same interface.
+
+Notation. M (robot) and H (agent) are the critical pair of points. They sit on the two capsule
+axes (on the surface for a box), so rho = |p_M - p_H| is the centre-line distance and
+d = rho - r is the surface distance, r the sum of the radii. Translation does not change r, so
+d-dot = rho-dot and d-ddot = rho-ddot: with r = 0 everything below is the paper's formula, and
+the 1/d of eq. (12) becomes 1/rho, which stays finite when the surfaces touch.
+
+The relative state is delta = M - H = [dp; dv; da] in R^9 (eq. 9).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import piqp
+
+from .dynamics import cartesian_transition
+from .geometry import CriticalPair
+from .robot import Limits, RobotModel
+
+RHO_MIN = 1e-6
+"""Smallest centre-line distance used in a division (m); below it the direction is undefined."""
+
+
+class InvalidParameter(ValueError):
+    """A safety parameter that the theory does not allow, with the reason."""
+
+
+def check_lambdas(lambda1: float, lambda2: float) -> None:
+    """The roots of 1 + lambda1 s + lambda2 s^2 must be negative real (Sec. III-A, the condition
+    for the forward invariance of X_S*(phi)). Raises InvalidParameter saying why not."""
+    poly = f"1 + {lambda1:g} s + {lambda2:g} s^2"
+    if not (math.isfinite(lambda1) and math.isfinite(lambda2)):
+        raise InvalidParameter(f"lambda1 and lambda2 must be finite numbers, got {lambda1!r}, {lambda2!r}")
+    if lambda2 < 0:
+        raise InvalidParameter(f"lambda2 = {lambda2:g} < 0: {poly} has a positive real root")
+    if lambda2 == 0:
+        if lambda1 <= 0:
+            raise InvalidParameter(f"lambda1 = {lambda1:g} <= 0: {poly} has no negative root")
+        return
+    if lambda1 <= 0:
+        raise InvalidParameter(f"lambda1 = {lambda1:g} <= 0: the roots of {poly} do not both lie in s < 0")
+    disc = lambda1 * lambda1 - 4.0 * lambda2
+    if disc < 0:
+        re, im = -lambda1 / (2 * lambda2), math.sqrt(-disc) / (2 * lambda2)
+        raise InvalidParameter(
+            f"lambda2 = {lambda2:g} > lambda1^2 / 4 = {lambda1 * lambda1 / 4:g}: the roots of {poly} are "
+            f"complex ({re:.3g} +- {im:.3g}i), not negative real"
+        )
+
+
+@dataclass(frozen=True)
+class IndexParams:
+    """Parameters of the safety index (6) and of the switching rule.
+
+    d_min (m) safety margin; lambda1 (s), lambda2 (s^2) the index's coefficients; eta (1/s, in
+    units of phi) the rate at which phi must fall while it is positive (see `index_bound`).
+    """
+
+    d_min: float = 0.05
+    lambda1: float = 3.0
+    lambda2: float = 1.0
+    eta: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.d_min) and self.d_min >= 0):
+            raise InvalidParameter(f"d_min = {self.d_min!r} must be a finite distance >= 0 (m)")
+        if not (math.isfinite(self.eta) and self.eta >= 0):
+            raise InvalidParameter(f"eta = {self.eta!r} must be finite and >= 0")
+        check_lambdas(self.lambda1, self.lambda2)
+
+
+# ---- the index --------------------------------------------------------------------------------
+def safety_index(d: float, d_dot: float, d_ddot: float, p: IndexParams) -> float:
+    """Safety index (6): phi = d_min^2 - d^2 - lambda1 d-dot - lambda2 d-ddot."""
+    return p.d_min * p.d_min - d * d - p.lambda1 * d_dot - p.lambda2 * d_ddot
+
+
+def distance_derivatives(delta: np.ndarray, radius_sum: float) -> tuple[float, float, float]:
+    """Distance and its derivatives from the relative state (12).
+
+    rho^2 = dp'dp (U1), rho rho-dot = dp'dv (U2), rho rho-ddot = -rho rho-dot^2/rho... i.e.
+    rho-ddot = (dv'dv + dp'da - rho-dot^2) / rho (U3, U4). Returns (d, d-dot, d-ddot) with
+    d = rho - radius_sum (m, m/s, m/s^2).
+    """
+    dp, dv, da = delta[0:3], delta[3:6], delta[6:9]
+    rho = max(math.sqrt(float(dp @ dp)), RHO_MIN)
+    d_dot = float(dp @ dv) / rho
+    d_ddot = (float(dv @ dv) + float(dp @ da) - d_dot * d_dot) / rho
+    return rho - radius_sum, d_dot, d_ddot
+
+
+def index_times_distance(delta: np.ndarray, p: IndexParams, radius_sum: float) -> tuple[float, np.ndarray]:
+    """phi * rho as in (13), and its exact gradient with respect to delta (9,).
+
+    With w = dp'dv, v2 = dv'dv, pa = dp'da and d = rho - r:
+        phi rho = (d_min^2 - d^2) rho - lambda1 w - lambda2 (v2 + pa - w^2 / rho^2).
+    The paper's L writes this gradient as 2 (lambda1 U2 + lambda2 U3 + lambda2 U4)' delta, which
+    treats U2 and U4 as symmetric and drops the rho terms; here every term is differentiated:
+        d/d dp = (d_min^2 - d^2 - 2 d rho - 2 lambda2 w^2 / rho^3) dp / rho
+                 + (2 lambda2 w / rho^2 - lambda1) dv - lambda2 da
+        d/d dv = (2 lambda2 w / rho^2 - lambda1) dp - 2 lambda2 dv
+        d/d da = -lambda2 dp
+    """
+    dp, dv, da = delta[0:3], delta[3:6], delta[6:9]
+    l1, l2 = p.lambda1, p.lambda2
+    rho = max(math.sqrt(float(dp @ dp)), RHO_MIN)
+    d = rho - radius_sum
+    w = float(dp @ dv)
+    w_rho2 = w / (rho * rho)
+    margin = p.d_min * p.d_min - d * d
+    value = margin * rho - l1 * w - l2 * (float(dv @ dv) + float(dp @ da) - w * w_rho2)
+    dw = 2.0 * l2 * w_rho2 - l1
+    grad = np.empty(9)
+    grad[0:3] = ((margin - 2.0 * d * rho - 2.0 * l2 * w * w_rho2 / rho) / rho) * dp + dw * dv - l2 * da
+    grad[3:6] = dw * dp - 2.0 * l2 * dv
+    grad[6:9] = -l2 * dp
+    return value, grad
+
+
+def index_bound(phi: float, p: IndexParams, tau: float) -> float:
+    """The bound b that phi(x_{k+1}) <= b enforces (design note 1).
+
+    Inside the safe set (phi_k <= 0) it is the paper's phi(x_{k+1}) <= 0. Outside it, where one
+    bounded-jerk tick cannot reach phi <= 0, the index must fall: b = max(0, phi_k - eta tau).
+    """
+    return max(0.0, phi - p.eta * tau)
+
+
+def predicted_relative_state(
+    p_M: np.ndarray, v_M: np.ndarray, a_M: np.ndarray, drift: np.ndarray,
+    p_H: np.ndarray, v_H: np.ndarray, tau: float,
+) -> np.ndarray:
+    """Delta of (11): the relative state at k+1 with zero joint jerk,
+
+        Delta = A^C M_k + B^C (J-ddot theta-dot + 2 J-dot theta-ddot) - H_{k+1},
+
+    with H_{k+1} from the constant-velocity model (4). Then delta_{k+1} = Delta + B^C J u.
+    """
+    t2, t3 = 0.5 * tau * tau, tau * tau * tau / 6.0
+    out = np.empty(9)
+    out[0:3] = p_M + tau * v_M + t2 * a_M + t3 * drift - (p_H + tau * v_H)
+    out[3:6] = v_M + tau * a_M + t2 * drift - v_H
+    out[6:9] = a_M + tau * drift
+    return out
+
+
+def linearized_constraint(
+    Delta: np.ndarray, BJ: np.ndarray, p: IndexParams, radius_sum: float, bound: float = 0.0
+) -> tuple[np.ndarray, float]:
+    """S and L of (13): (phi - bound) * rho at delta = Delta + BJ u, to first order in u,
+
+        (phi - b) rho ~= S - L u,   S = (phi - b) rho at Delta,   L = -grad' BJ,
+
+    so the constraint phi(x_{k+1}) <= b reads L u >= S. BJ (9 x n) maps the control to delta
+    (B^C J for the jerk). Multiplying by rho (> 0) keeps the bound: comparing phi rho with
+    b rho, not with phi_k rho_k (design note 2). Returns (L (n,), S).
+    """
+    value, grad = index_times_distance(Delta, p, radius_sum)
+    if bound != 0.0:
+        dp = Delta[0:3]
+        rho = max(math.sqrt(float(dp @ dp)), RHO_MIN)
+        value -= bound * rho
+        grad[0:3] -= (bound / rho) * dp
+    return -(grad @ BJ), value
+
+
+def admissible_jerk(ddq: np.ndarray, limits: Limits, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """U: the jerk box intersected with the jerks that keep the next joint acceleration within
+    its limit, |ddq + tau u| <= a_max. Returns (lo, hi) (rad/s^3), lo <= hi always."""
+    jmax, amax = limits.jerk, limits.acceleration
+    hi = np.minimum(jmax, np.maximum((amax - ddq) / tau, -jmax))
+    lo = np.maximum(-jmax, np.minimum((-amax - ddq) / tau, hi))
+    return lo, hi
+
+
+# ---- the safe control (14) ------------------------------------------------------------------
+def project_halfspace_box(
+    u_nom: np.ndarray, L: np.ndarray, S: float, lo: np.ndarray, hi: np.ndarray, iters: int = 60
+) -> np.ndarray:
+    """Closed-form reference for (14) with V = I: the Euclidean projection of u_nom onto
+    {L u >= S} intersected with the box [lo, hi]. The KKT conditions give
+    u(mu) = clip(u_nom + mu L, lo, hi) with mu >= 0 the root of L u(mu) = S (monotone in mu),
+    found here by bisection. Assumes the set is not empty."""
+    u = np.clip(u_nom, lo, hi)
+    if L @ u >= S:
+        return u
+    mu_hi = 1.0
+    while L @ np.clip(u_nom + mu_hi * L, lo, hi) < S and mu_hi < 1e30:
+        mu_hi *= 2.0
+    mu_lo = 0.0
+    for _ in range(iters):
+        mu = 0.5 * (mu_lo + mu_hi)
+        if L @ np.clip(u_nom + mu * L, lo, hi) < S:
+            mu_lo = mu
+        else:
+            mu_hi = mu
+    return np.clip(u_nom + mu_hi * L, lo, hi)
+
+
+class SafeControlQP:
+    """Safe control (14): min (u - u_nom)' V (u - u_nom) s.t. L u >= S, lo <= u <= hi, with piqp.
+
+    The variables are scaled by `scale` (the jerk bound) so the box is about [-1, 1]. When the
+    constraint cannot be met in the box, the relaxed problem adds a slack s >= 0,
+    L u + s >= S, with weight `slack_weight` on s^2 (in the scaled units): the jerk in U that
+    does the most for safety near the nominal. `infeasible` tells which was solved.
+    """
+
+    def __init__(self, n: int, scale: np.ndarray, V: np.ndarray | None = None, slack_weight: float = 1e4):
+        self.n = n
+        self.scale = np.asarray(scale, dtype=float)
+        V = np.eye(n) if V is None else np.asarray(V, dtype=float)
+        if V.shape != (n, n) or not np.all(np.linalg.eigvalsh(0.5 * (V + V.T)) > 0):
+            raise InvalidParameter(f"V must be a positive definite {n}x{n} matrix")
+        D = np.diag(self.scale)
+        self.P = np.asfortranarray(2.0 * D @ V @ D)
+        self._G = np.zeros((1, n), order="F")
+        self._h = np.zeros(1)
+        inf = np.array([np.inf])
+        self.qp = piqp.DenseSolver()
+        self.qp.settings.verbose = False
+        self.qp.setup(self.P, np.zeros(n), None, None, self._G, self._h, inf, -np.ones(n), np.ones(n))
+        Pr = np.zeros((n + 1, n + 1))
+        Pr[:n, :n] = self.P
+        Pr[n, n] = 2.0 * slack_weight
+        self.Pr = np.asfortranarray(Pr)
+        self._Gr = np.zeros((1, n + 1), order="F")
+        self._Gr[0, n] = 1.0
+        self.relaxed = piqp.DenseSolver()
+        self.relaxed.settings.verbose = False
+        self.relaxed.setup(self.Pr, np.zeros(n + 1), None, None, self._Gr, self._h, inf,
+                           np.r_[-np.ones(n), 0.0], np.r_[np.ones(n), np.inf])
+        self.last_status = None
+
+    def solve(self, u_nom, L, S, lo, hi) -> tuple[np.ndarray, bool]:
+        """Returns (u, infeasible). u always lies in [lo, hi]."""
+        sc = self.scale
+        x_nom, xl, xu = u_nom / sc, lo / sc, hi / sc
+        Ls = L * sc
+        norm = float(np.linalg.norm(Ls))
+        if norm < 1e-12:  # the control cannot change the index: nothing to do but the nominal
+            return np.clip(u_nom, lo, hi), S > 0.0
+        Ls /= norm
+        Sn = S / norm
+        c = -(self.P @ x_nom)
+        best = float(np.where(Ls > 0, Ls * xu, Ls * xl).sum())
+        if best >= Sn:
+            self._G[0] = Ls
+            self._h[0] = Sn
+            self.qp.update(c=c, G=self._G, h_l=self._h, x_l=xl, x_u=xu)
+            status = self.qp.solve()
+            self.last_status = status
+            if status == piqp.PIQP_SOLVED:
+                return np.clip(self.qp.result.x * sc, lo, hi), False
+        self._Gr[0, : self.n] = Ls
+        self._h[0] = Sn
+        self.relaxed.update(c=np.r_[c, 0.0], G=self._Gr, h_l=self._h,
+                            x_l=np.r_[xl, 0.0], x_u=np.r_[xu, np.inf])
+        status = self.relaxed.solve()
+        self.last_status = status
+        if status == piqp.PIQP_SOLVED:
+            return np.clip(self.relaxed.result.x[: self.n] * sc, lo, hi), True
+        # the LP on the box: the vertex that maximises L u
+        return np.where(Ls > 0, hi, lo), True
+
+
+# ---- filters -----------------------------------------------------------------------------------
+@dataclass
+class FilterOutput:
+    """One tick of a safety filter: the command u (rad/s^3) and what it saw."""
+
+    u: np.ndarray
+    active: bool        # the nominal was modified
+    infeasible: bool    # no u in U met the constraint: the relaxed solution was used
+    d: float            # critical distance (m)
+    d_dot: float        # m/s
+    d_ddot: float       # m/s^2
+    phi: float          # the filter's own index at x_k
+    rel_velocity: float       # |v_M - v_H| (m/s)
+    rel_acceleration: float   # |a_M - a_H| (m/s^2)
+
+
+class SafetyFilter:
+    """Common part: the critical point's kinematics and the relative state at x_k."""
+
+    name = "none"
+
+    def __init__(self, robot: RobotModel, params: IndexParams, tau: float):
+        self.robot = robot
+        self.params = params
+        self.tau = tau
+        self.AC, self.BC = cartesian_transition(tau)
+        n = robot.nq
+        self.qp = SafeControlQP(n, robot.limits.jerk)
+        self._delta = np.empty(9)
+
+    def _kinematics(self, q, dq, ddq, pair: CriticalPair):
+        pk = self.robot.point_kinematics(q, dq, ddq, pair.joint_id, pair.point_in_joint)
+        delta = self._delta
+        delta[0:3] = pk.p - pair.agent_point
+        delta[3:6] = pk.v - pair.agent_velocity
+        delta[6:9] = pk.a
+        return pk, delta
+
+    def _output(self, u, active, infeasible, delta, pair, phi=None) -> FilterOutput:
+        d, d_dot, d_ddot = distance_derivatives(delta, pair.radius_sum)
+        if phi is None:
+            phi = safety_index(d, d_dot, d_ddot, self.params)
+        return FilterOutput(u, active, infeasible, pair.distance, d_dot, d_ddot, phi,
+                            float(np.linalg.norm(delta[3:6])), float(np.linalg.norm(delta[6:9])))
+
+    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair) -> FilterOutput:
+        """`none`: the nominal control, unchanged."""
+        _, delta = self._kinematics(q, dq, ddq, pair)
+        return self._output(u_nom.copy(), False, False, delta, pair)
+
+
+class NoFilter(SafetyFilter):
+    name = "none"
+
+
+class JSSAFilter(SafetyFilter):
+    """The jerk-based safe set algorithm: index (6), prediction (11), constraint (13), QP (14)."""
+
+    name = "jssa"
+
+    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair) -> FilterOutput:
+        p, tau = self.params, self.tau
+        pk, delta = self._kinematics(q, dq, ddq, pair)
+        r = pair.radius_sum
+        d, d_dot, d_ddot = distance_derivatives(delta, r)
+        phi = safety_index(d, d_dot, d_ddot, p)
+        Delta = predicted_relative_state(pk.p, pk.v, pk.a, pk.drift, pair.agent_point, pair.agent_velocity, tau)
+        L, S = linearized_constraint(Delta, self.BC @ pk.J, p, r, index_bound(phi, p, tau))
+        lo, hi = admissible_jerk(ddq, self.robot.limits, tau)
+        u0 = np.clip(u_nom, lo, hi)
+        if float(L @ u0) >= S:
+            return FilterOutput(u0, bool(np.any(u0 != u_nom)), False, pair.distance, d_dot, d_ddot, phi,
+                                float(np.linalg.norm(delta[3:6])), float(np.linalg.norm(delta[6:9])))
+        u, infeasible = self.qp.solve(u0, L, S, lo, hi)
+        return FilterOutput(u, True, infeasible, pair.distance, d_dot, d_ddot, phi,
+                            float(np.linalg.norm(delta[3:6])), float(np.linalg.norm(delta[6:9])))
+
+
+class SSAFilter(SafetyFilter):
+    """The original safe set algorithm on the acceleration (paper Sec. IV-C).
+
+    phi = d_min^2 - d^2 - lambda1 d-dot (lambda2 = 0), relative degree one in the joint
+    acceleration. The safe acceleration comes from the same projection (14) over the acceleration
+    box; the jerk is then (ddq^S - ddq_k) / tau, saturated to U.
+    """
+
+    name = "ssa"
+
+    def __init__(self, robot: RobotModel, params: IndexParams, tau: float):
+        super().__init__(robot, IndexParams(d_min=params.d_min, lambda1=params.lambda1, lambda2=0.0,
+                                            eta=params.eta), tau)
+        self.qp = SafeControlQP(robot.nq, robot.limits.acceleration)
+        t2 = 0.5 * tau * tau
+        self.B_acc = np.zeros((9, 3))
+        self.B_acc[0:3] = t2 * np.eye(3)
+        self.B_acc[3:6] = tau * np.eye(3)
+
+    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair) -> FilterOutput:
+        p, tau = self.params, self.tau
+        pk, delta = self._kinematics(q, dq, ddq, pair)
+        r = pair.radius_sum
+        d, d_dot, d_ddot = distance_derivatives(delta, r)
+        phi = p.d_min * p.d_min - d * d - p.lambda1 * d_dot
+        c = pk.a - pk.J @ ddq  # J-dot theta-dot: the point acceleration at zero joint acceleration
+        Delta = np.zeros(9)
+        Delta[0:3] = delta[0:3] + tau * delta[3:6] + 0.5 * tau * tau * c
+        Delta[3:6] = delta[3:6] + tau * c
+        L, S = linearized_constraint(Delta, self.B_acc @ pk.J, p, r, index_bound(phi, p, tau))
+        amax = self.robot.limits.acceleration
+        a_nom = np.clip(ddq + tau * u_nom, -amax, amax)
+        lo, hi = admissible_jerk(ddq, self.robot.limits, tau)
+        if float(L @ a_nom) >= S:
+            u = np.clip(u_nom, lo, hi)
+            return self._output(u, bool(np.any(u != u_nom)), False, delta, pair, phi)
+        a_safe, infeasible = self.qp.solve(a_nom, L, S, -amax, amax)
+        u = np.clip((a_safe - ddq) / tau, lo, hi)
+        return self._output(u, True, infeasible, delta, pair, phi)
+
+
+FILTERS = {"jssa": JSSAFilter, "ssa": SSAFilter, "none": NoFilter}
+
+
+def make_filter(name: str, robot: RobotModel, params: IndexParams, tau: float) -> SafetyFilter:
+    if name not in FILTERS:
+        raise InvalidParameter(f"unknown algorithm {name!r}: choose one of {', '.join(FILTERS)}")
+    return FILTERS[name](robot, params, tau)
