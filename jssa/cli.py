@@ -1,0 +1,78 @@
+"""`jssa`: the headless command line.
+
+    jssa run SCENARIO.toml [--algo jssa|ssa|none] [--lambda1 F] [--lambda2 F] [--dmin F]
+             [--eta F] [--record PATH.rrd] [--json PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .safety import IndexParams, InvalidParameter
+from .scenario import ALGORITHMS, ScenarioError, load_scenario
+
+EXIT_USAGE = 2
+
+
+def _run(args) -> int:
+    sc = load_scenario(args.scenario)
+    s = sc.safety
+    algo = args.algo or s.get("algorithm", "jssa")
+    params = IndexParams(
+        d_min=args.dmin if args.dmin is not None else s.get("d_min", 0.05),
+        lambda1=args.lambda1 if args.lambda1 is not None else s.get("lambda1", 3.0),
+        lambda2=args.lambda2 if args.lambda2 is not None else s.get("lambda2", 1.0),
+        eta=args.eta if args.eta is not None else s.get("eta", IndexParams.eta),
+    )
+    from .simulation import run_scenario
+
+    result = run_scenario(sc, algo, params, record=args.record)
+    m = result.metrics
+    print(f"{sc.name}: {algo} (lambda1 = {params.lambda1:g}, lambda2 = {params.lambda2:g}, "
+          f"d_min = {params.d_min:g} m), {sc.duration:g} s simulated in {result.wall_time_s:.2f} s "
+          f"({m['realtime_factor']:.0f}x real time)")
+    from .metrics import format_table
+
+    print(format_table(m))
+    if result.recording is not None:
+        print(f"recording: {result.recording}  (open with: rerun {result.recording})")
+    if args.json:
+        out = Path(args.json)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps({"scenario": sc.name, "algorithm": algo,
+                                   "lambda1": params.lambda1, "lambda2": params.lambda2, "d_min": params.d_min,
+                                   **m}, indent=2) + "\n")
+        print(f"metrics: {out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="jssa", description="Jerk-based safe set algorithm on a FANUC LR Mate 200iD/7L, headless.")
+    sub = p.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run a scenario file faster than real time and print its metrics")
+    run.add_argument("scenario", help="a scenario .toml file, or the name of a shipped one (approach_retreat, pick_place, handover)")
+    run.add_argument("--algo", choices=ALGORITHMS, default=None, help="safety filter (default: the scenario's, else jssa)")
+    run.add_argument("--lambda1", type=float, default=None, help="lambda1 of the index (6) (default 3)")
+    run.add_argument("--lambda2", type=float, default=None, help="lambda2 of the index (6) (default 1)")
+    run.add_argument("--dmin", type=float, default=None, help="safety margin d_min in m (default 0.05)")
+    run.add_argument("--eta", type=float, default=None, help="required fall rate of phi while phi > 0 (default 0.5 /s)")
+    run.add_argument("--record", metavar="PATH.rrd", default=None, help="write a rerun recording")
+    run.add_argument("--json", metavar="PATH", default=None, help="write the metrics as JSON")
+    run.set_defaults(func=_run)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ScenarioError, InvalidParameter) as e:
+        print(f"jssa: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,226 @@
+"""Scenario files (TOML): the robot's task, the human's motion, the static obstacles.
+
+A public interface: the keys below keep working. Any error names the file, the key and what is
+wrong, in one line (`ScenarioError`).
+
+    name = "approach_retreat"
+    duration = 8.0                      # s of simulated time
+    [robot]
+    task = "home"                       # home | waypoints | handover
+    start = [0, 0, 0, 0, -90, 0]        # deg, optional
+    waypoints = [[...6 deg...], ...]    # task = "waypoints": visited in a loop
+    segment_time = 1.0                  # s between waypoints
+    [human]
+    path = [[t, x, y, yaw], ...]        # s, m, m, rad: linear in between, held after the last
+    right_hand = [[t, x, y, z], ...]    # optional world positions of the right hand (m)
+    [safety]                            # optional defaults for the run (the CLI overrides them)
+    algorithm = "jssa"                  # jssa | ssa | none
+    lambda1 = 3.0
+    lambda2 = 1.0
+    d_min = 0.05
+    [[obstacles]]                       # optional, static
+    type = "box"                        # box: center, size | capsule: a, b, radius
+    center = [0.7, 0.0, 0.4]
+    size = [0.5, 1.0, 0.8]
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .geometry import Obstacle
+from .human import HumanPose
+
+TASKS = ("home", "waypoints", "handover")
+ALGORITHMS = ("jssa", "ssa", "none")
+SCENARIOS = Path(__file__).resolve().parent.parent / "assets" / "scenarios"
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be run; the message names the file, the key and the problem."""
+
+
+@dataclass
+class Scenario:
+    name: str
+    duration: float
+    task: str = "home"
+    start_deg: np.ndarray | None = None
+    waypoints_deg: list[np.ndarray] = field(default_factory=list)
+    segment_time: float = 1.0
+    path: np.ndarray = field(default_factory=lambda: np.array([[0.0, 2.5, 0.0, math.pi]]))
+    right_hand: np.ndarray | None = None
+    obstacles: list[Obstacle] = field(default_factory=list)
+    safety: dict = field(default_factory=dict)
+    source: str = "<scenario>"
+
+    def human_pose(self, t: float) -> HumanPose:
+        """The human at time t (s): linear interpolation of the path, held after its ends."""
+        p = self.path
+        x = float(np.interp(t, p[:, 0], p[:, 1]))
+        y = float(np.interp(t, p[:, 0], p[:, 2]))
+        yaw = float(np.interp(t, p[:, 0], np.unwrap(p[:, 3])))
+        hand = None
+        if self.right_hand is not None:
+            h = self.right_hand
+            hand = np.array([np.interp(t, h[:, 0], h[:, i]) for i in (1, 2, 3)])
+        return HumanPose(x, y, yaw, hand)
+
+
+class _Reader:
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, key: str, what: str):
+        raise ScenarioError(f"{self.source}: {key}: {what}")
+
+    def table(self, data: dict, key: str, allowed: set[str], required: set[str] = frozenset()) -> dict:
+        if not isinstance(data, dict):
+            self.fail(key, f"must be a table, got {type(data).__name__}")
+        for k in data:
+            if k not in allowed:
+                self.fail(f"{key}.{k}" if key else k, f"unknown key (expected one of: {', '.join(sorted(allowed))})")
+        for k in required:
+            if k not in data:
+                self.fail(f"{key}.{k}" if key else k, "missing")
+        return data
+
+    def number(self, value, key: str, low: float | None = None, high: float | None = None, positive=False) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            self.fail(key, f"must be a number, got {value!r}")
+        v = float(value)
+        if not math.isfinite(v):
+            self.fail(key, f"must be finite, got {v}")
+        if positive and v <= 0:
+            self.fail(key, f"must be > 0, got {v:g}")
+        if low is not None and v < low:
+            self.fail(key, f"must be >= {low:g}, got {v:g}")
+        if high is not None and v > high:
+            self.fail(key, f"must be <= {high:g}, got {v:g}")
+        return v
+
+    def vector(self, value, key: str, n: int) -> np.ndarray:
+        if not isinstance(value, list) or len(value) != n:
+            self.fail(key, f"must be a list of {n} numbers, got {value!r}")
+        return np.array([self.number(v, f"{key}[{i}]") for i, v in enumerate(value)])
+
+    def samples(self, value, key: str, width: int) -> np.ndarray:
+        if not isinstance(value, list) or not value:
+            self.fail(key, f"must be a non-empty list of [t, ...] rows of {width} numbers")
+        rows = np.array([self.vector(r, f"{key}[{i}]", width) for i, r in enumerate(value)])
+        dt = np.diff(rows[:, 0])
+        if np.any(dt <= 0):
+            i = int(np.argmax(dt <= 0)) + 1
+            self.fail(f"{key}[{i}]", f"time {rows[i, 0]:g} s does not increase (previous {rows[i - 1, 0]:g} s)")
+        if rows[0, 0] < 0:
+            self.fail(f"{key}[0]", f"time must be >= 0, got {rows[0, 0]:g}")
+        return rows
+
+
+def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
+    """Validate a parsed TOML document into a Scenario (raises ScenarioError)."""
+    r = _Reader(source)
+    r.table(data, "", {"name", "duration", "robot", "human", "obstacles", "safety"}, {"name", "duration", "human"})
+    if not isinstance(data["name"], str) or not data["name"]:
+        r.fail("name", "must be a non-empty string")
+    sc = Scenario(name=data["name"], duration=r.number(data["duration"], "duration", positive=True, high=3600.0),
+                  source=source)
+    robot = r.table(data.get("robot", {}), "robot", {"task", "start", "waypoints", "segment_time"})
+    task = robot.get("task", "home")
+    if task not in TASKS:
+        r.fail("robot.task", f"unknown task {task!r} (expected one of: {', '.join(TASKS)})")
+    sc.task = task
+    if "start" in robot:
+        sc.start_deg = r.vector(robot["start"], "robot.start", 6)
+    if "segment_time" in robot:
+        sc.segment_time = r.number(robot["segment_time"], "robot.segment_time", positive=True)
+    if task == "waypoints":
+        wps = robot.get("waypoints")
+        if not isinstance(wps, list) or not wps:
+            r.fail("robot.waypoints", "task 'waypoints' needs a non-empty list of 6-number joint positions (deg)")
+        sc.waypoints_deg = [r.vector(w, f"robot.waypoints[{i}]", 6) for i, w in enumerate(wps)]
+    elif "waypoints" in robot:
+        r.fail("robot.waypoints", f"only used with task = 'waypoints', not {task!r}")
+    human = r.table(data["human"], "human", {"path", "right_hand"}, {"path"})
+    sc.path = r.samples(human["path"], "human.path", 4)
+    if "right_hand" in human:
+        sc.right_hand = r.samples(human["right_hand"], "human.right_hand", 4)
+    if task == "handover" and sc.right_hand is None:
+        r.fail("human.right_hand", "task 'handover' needs the right hand's path")
+    safety = r.table(data.get("safety", {}), "safety", {"algorithm", "lambda1", "lambda2", "d_min", "eta", "host_delay"})
+    if "algorithm" in safety and safety["algorithm"] not in ALGORITHMS:
+        r.fail("safety.algorithm", f"unknown algorithm {safety['algorithm']!r} (expected one of: {', '.join(ALGORITHMS)})")
+    sc.safety = {k: (v if k == "algorithm" else r.number(v, f"safety.{k}", low=0.0)) for k, v in safety.items()}
+    obstacles = data.get("obstacles", [])
+    if not isinstance(obstacles, list):
+        r.fail("obstacles", "must be an array of tables ([[obstacles]])")
+    for i, ob in enumerate(obstacles):
+        key = f"obstacles[{i}]"
+        if not isinstance(ob, dict) or ob.get("type") not in ("box", "capsule"):
+            r.fail(f"{key}.type", f"must be 'box' or 'capsule', got {ob.get('type') if isinstance(ob, dict) else ob!r}")
+        if ob["type"] == "box":
+            r.table(ob, key, {"type", "center", "size"}, {"center", "size"})
+            size = r.vector(ob["size"], f"{key}.size", 3)
+            if np.any(size <= 0):
+                r.fail(f"{key}.size", f"every side must be > 0, got {size.tolist()}")
+            sc.obstacles.append(Obstacle("box", center=r.vector(ob["center"], f"{key}.center", 3), size=size))
+        else:
+            r.table(ob, key, {"type", "a", "b", "radius"}, {"a", "b", "radius"})
+            sc.obstacles.append(Obstacle("capsule", a=r.vector(ob["a"], f"{key}.a", 3), b=r.vector(ob["b"], f"{key}.b", 3),
+                                         radius=r.number(ob["radius"], f"{key}.radius", positive=True)))
+    return sc
+
+
+def load_scenario(path: Path | str) -> Scenario:
+    """Read and validate a scenario file. A bare name ("approach_retreat") is looked up among the
+    shipped scenarios."""
+    p = Path(path)
+    if not p.exists() and not p.suffix and (SCENARIOS / f"{p}.toml").exists():
+        p = SCENARIOS / f"{p}.toml"
+    if not p.exists():
+        raise ScenarioError(f"{path}: file not found (shipped scenarios: {', '.join(sorted(s.stem for s in SCENARIOS.glob('*.toml')))})")
+    try:
+        with open(p, "rb") as f:
+            data = tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{p}: not valid TOML: {e}") from None
+    return parse_scenario(data, str(p))
+
+
+def _fmt(v: float) -> str:
+    return repr(float(v))  # the shortest text that reads back to the same float
+
+
+def dump_scenario(sc: Scenario) -> str:
+    """The scenario as TOML text that `load_scenario` reads back to the same scenario."""
+    lines = [f'name = "{sc.name}"', f"duration = {_fmt(sc.duration)}", "", "[robot]", f'task = "{sc.task}"']
+    if sc.start_deg is not None:
+        lines.append("start = [" + ", ".join(_fmt(v) for v in sc.start_deg) + "]")
+    if sc.waypoints_deg:
+        lines.append("waypoints = [" + ", ".join("[" + ", ".join(_fmt(v) for v in w) + "]" for w in sc.waypoints_deg) + "]")
+        lines.append(f"segment_time = {_fmt(sc.segment_time)}")
+    lines += ["", "[human]", "path = ["]
+    lines += ["  [" + ", ".join(_fmt(v) for v in row) + "]," for row in sc.path]
+    lines.append("]")
+    if sc.right_hand is not None:
+        lines.append("right_hand = [")
+        lines += ["  [" + ", ".join(_fmt(v) for v in row) + "]," for row in sc.right_hand]
+        lines.append("]")
+    if sc.safety:
+        lines += ["", "[safety]"]
+        for k, v in sc.safety.items():
+            lines.append(f'{k} = "{v}"' if isinstance(v, str) else f"{k} = {_fmt(v)}")
+    for ob in sc.obstacles:
+        lines += ["", "[[obstacles]]", f'type = "{ob.kind}"']
+        if ob.kind == "box":
+            lines += ["center = [" + ", ".join(_fmt(v) for v in ob.center) + "]",
+                      "size = [" + ", ".join(_fmt(v) for v in ob.size) + "]"]
+        else:
+            lines += ["a = [" + ", ".join(_fmt(v) for v in ob.a) + "]", "b = [" + ", ".join(_fmt(v) for v in ob.b) + "]",
+                      f"radius = {_fmt(ob.radius)}"]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,118 @@
+"""Headless runs: a scenario file through the controller, faster than real time, into a log, the
+metrics and (optionally) a rerun recording."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .controller import Controller, ControllerConfig, Tick
+from .dynamics import TAU
+from .metrics import run_metrics
+from .robot import RobotModel
+from .safety import IndexParams
+from .scenario import Scenario
+
+
+class RunLog:
+    """Per-tick arrays of a run, preallocated (the control loop only writes into them)."""
+
+    def __init__(self, ticks: int, n: int = 6, scene: bool = False):
+        z = lambda *s: np.zeros((ticks, *s))  # noqa: E731
+        self.k = np.arange(ticks)
+        self.t = np.zeros(ticks)
+        self.q, self.dq, self.ddq, self.u, self.u_nominal = z(n), z(n), z(n), z(n), z(n)
+        self.d, self.d_dot, self.d_ddot, self.phi = z(), z(), z(), z()
+        self.rel_velocity, self.rel_acceleration = z(), z()
+        self.active = np.zeros(ticks, bool)
+        self.infeasible = np.zeros(ticks, bool)
+        self.internal_replan = np.zeros(ticks, bool)
+        self.host_replan = np.zeros(ticks, bool)
+        self.robot_link = np.zeros(ticks, int)
+        self.agent_id = np.zeros(ticks, int)
+        self.robot_point, self.agent_point = z(3), z(3)
+        self.robot_surface, self.agent_surface = z(3), z(3)
+        self.safety_time_s, self.step_time_s = z(), z()
+        self.scene = scene
+        self.human_segments = z(6, 2, 3) if scene else None
+        self.robot_segments = None
+
+    def store(self, i: int, tick: Tick) -> None:
+        self.t[i] = tick.t
+        self.q[i], self.dq[i], self.ddq[i] = tick.q, tick.dq, tick.ddq
+        self.u[i], self.u_nominal[i] = tick.u, tick.u_nominal
+        self.d[i], self.d_dot[i], self.d_ddot[i], self.phi[i] = tick.d, tick.d_dot, tick.d_ddot, tick.phi
+        self.rel_velocity[i], self.rel_acceleration[i] = tick.rel_velocity, tick.rel_acceleration
+        self.active[i], self.infeasible[i] = tick.active, tick.infeasible
+        self.internal_replan[i], self.host_replan[i] = tick.internal_replan, tick.host_replan
+        p = tick.pair
+        self.robot_link[i], self.agent_id[i] = p.robot_link, p.agent_id
+        self.robot_point[i], self.agent_point[i] = p.robot_point, p.agent_point
+        self.robot_surface[i], self.agent_surface[i] = p.robot_surface, p.agent_surface
+        self.safety_time_s[i], self.step_time_s[i] = tick.safety_time_s, tick.step_time_s
+        if self.scene:
+            self.human_segments[i] = tick.human_segments
+
+
+@dataclass
+class RunResult:
+    scenario: Scenario
+    algorithm: str
+    params: IndexParams
+    log: RunLog
+    metrics: dict
+    wall_time_s: float
+    recording: Path | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def controller_for(scenario: Scenario, robot: RobotModel, algorithm: str, params: IndexParams,
+                   tau: float = TAU, host_delay: float = 0.1) -> Controller:
+    start = None if scenario.start_deg is None else np.radians(scenario.start_deg)
+    waypoints = [np.radians(w) for w in scenario.waypoints_deg]
+    config = ControllerConfig(algorithm=algorithm, params=params, tau=tau, host_delay=host_delay)
+    return Controller(robot, scenario.task, config, scenario.obstacles, start=start,
+                      waypoints=waypoints, segment_time=scenario.segment_time)
+
+
+def run_scenario(scenario: Scenario, algorithm: str = "jssa", params: IndexParams | None = None,
+                 record: Path | str | None = None, robot: RobotModel | None = None,
+                 tau: float = TAU, host_delay: float | None = None) -> RunResult:
+    """Run a scenario headless. Parameters not given come from the scenario's [safety] table,
+    then from the defaults."""
+    robot = robot or RobotModel()
+    s = scenario.safety
+    if params is None:
+        params = IndexParams(d_min=s.get("d_min", 0.05), lambda1=s.get("lambda1", 3.0),
+                             lambda2=s.get("lambda2", 1.0), eta=s.get("eta", IndexParams.eta))
+    host_delay = s.get("host_delay", 0.1) if host_delay is None else host_delay
+    ctrl = controller_for(scenario, robot, algorithm, params, tau, host_delay)
+    ticks = int(round(scenario.duration / tau))
+    log = RunLog(ticks, robot.nq, scene=record is not None)
+    if record is not None:
+        log.robot_segments = np.zeros((ticks, len(robot.capsules), 2, 3))
+    goal = ctrl.start.copy()
+    wall0 = time.perf_counter()
+    for i in range(ticks):
+        tick = ctrl.step(scenario.human_pose(i * tau))
+        log.store(i, tick)
+        if ctrl.buffer.plan.goals:
+            goal = ctrl.buffer.plan.goals[-1]
+        if record is not None:
+            log.robot_segments[i] = robot.capsule_segments()
+    wall = time.perf_counter() - wall0
+    metrics = run_metrics(log, robot.limits, params.d_min, tau, goal)
+    metrics["task_progress"] = ctrl.task.progress
+    if scenario.task == "handover":
+        metrics["tool_goal_error_m"] = float(ctrl.task.tool_error)
+    metrics["realtime_factor"] = float(scenario.duration / wall) if wall > 0 else None
+    result = RunResult(scenario, algorithm, params, log, metrics, wall)
+    if record is not None:
+        from .recording import write_run
+
+        result.recording = write_run(record, log, robot, ctrl.human_shape.radii, scenario.obstacles, params.d_min,
+                                     application_id=f"jssa-{scenario.name}")
+    return result
