@@ -85,6 +85,11 @@ class Controller:
     def set_params(self, params: IndexParams) -> None:
         self.set_algorithm(self.config.algorithm, params)
 
+    def set_task(self, task: Task | str, waypoints=None, segment_time: float = 1.0) -> None:
+        """Give the host a new task (home | waypoints | handover); it plans at once."""
+        self.task = task if isinstance(task, Task) else make_task(task, self.robot, self.planner, waypoints, segment_time)
+        self.host_due = self.k * self.config.tau
+
     def reset(self, q: np.ndarray | None = None) -> None:
         """Arm at rest at q (default: the start posture), empty buffer, a host plan requested."""
         n = self.robot.nq
