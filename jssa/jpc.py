@@ -20,6 +20,10 @@ import numpy as np
 from .robot import Limits
 
 
+class PlanningError(RuntimeError):
+    """No jerk sequence within the limits was found."""
+
+
 @dataclass
 class Plan:
     """Jerks (K x n, rad/s^3) from a start state, and the tick at which each segment ends."""
@@ -67,7 +71,7 @@ class JerkPlanner:
     """Plans jerk sequences within `scale` times the limits (0 < scale <= 1)."""
 
     def __init__(self, limits: Limits, tau: float, scale: float = 0.5, min_segment_time: float = 0.4,
-                 max_iterations: int = 40):
+                 max_iterations: int = 40, max_plan_time: float = 30.0):
         if not (0.0 < scale <= 1.0):
             raise ValueError(f"planner speed scale {scale!r} must be in (0, 1]")
         self.limits = limits
@@ -75,14 +79,20 @@ class JerkPlanner:
         self.scale = scale
         self.min_segment_time = min_segment_time
         self.max_iterations = max_iterations
+        self.max_plan_time = max_plan_time
 
     def _limit_ratio(self, x0, jerks, scale) -> float:
+        """Largest |value| / limit over the plan. A start state already beyond the scaled limits
+        (a plan from a moving arm) is allowed up to the true limits."""
         lim = self.limits
         states = rollout(x0, jerks, self.tau)
+        reach_v = np.abs(x0[1]) + x0[2] ** 2 / (2.0 * scale * lim.jerk)  # speed it cannot avoid
+        acc_lim = np.minimum(np.maximum(scale * lim.acceleration, np.abs(x0[2])), lim.acceleration)
+        vel_lim = np.minimum(np.maximum(scale * lim.velocity, 1.02 * reach_v), lim.velocity)
         return max(
             float(np.max(np.abs(jerks) / (scale * lim.jerk))),
-            float(np.max(np.abs(states[:, 2]) / (scale * lim.acceleration))),
-            float(np.max(np.abs(states[:, 1]) / (scale * lim.velocity))),
+            float(np.max(np.abs(states[:, 2]) / acc_lim)),
+            float(np.max(np.abs(states[:, 1]) / vel_lim)),
         )
 
     def _solve(self, x0, goal, N, rows) -> np.ndarray:
@@ -120,14 +130,19 @@ class JerkPlanner:
         return self._stretch(x0, goal, T, [1, 2], scale)
 
     def _stretch(self, x0, goal, T, rows, scale) -> np.ndarray:
-        N = max(len(rows), int(math.ceil(T / self.tau - 1e-9)))
-        for _ in range(self.max_iterations):
-            jerks = self._solve(x0, goal, N, rows)
-            ratio = self._limit_ratio(x0, jerks, scale)
-            if ratio <= 1.0:
-                return jerks
-            N = int(math.ceil(N * max(1.05, min(ratio ** (1.0 / 3.0), 2.0))))
-        raise RuntimeError(f"JPC: no bounded plan found within {N * self.tau:.1f} s")
+        """The least-norm jerks for the shortest N >= T / tau found whose rollout holds the limits;
+        if none holds at `scale`, the same search at the full limits."""
+        for s in (scale, 1.0) if scale < 1.0 else (scale,):
+            N = max(len(rows), int(math.ceil(T / self.tau - 1e-9)))
+            for _ in range(self.max_iterations):
+                jerks = self._solve(x0, goal, N, rows)
+                ratio = self._limit_ratio(x0, jerks, s)
+                if ratio <= 1.0:
+                    return jerks
+                N = int(math.ceil(N * max(1.05, min(ratio ** (1.0 / 3.0), 2.0))))
+                if N * self.tau > self.max_plan_time:
+                    break
+        raise PlanningError(f"JPC: no plan within the limits found from this state (tried up to {N * self.tau:.1f} s)")
 
     def plan(self, x0: np.ndarray, waypoints: list[np.ndarray], segment_time: float | None = None) -> Plan:
         """Jerks through every waypoint (rad), at rest at each, from state x0 (3 x n).

@@ -207,8 +207,8 @@ class SafeControlQP:
 
     The variables are scaled by `scale` (the jerk bound) so the box is about [-1, 1]. When the
     constraint cannot be met in the box, the relaxed problem adds a slack s >= 0,
-    L u + s >= S, with weight `slack_weight` on s^2 (in the scaled units): the jerk in U that
-    does the most for safety near the nominal. `infeasible` tells which was solved.
+    L u + s >= S (the row scaled to unit norm), with weight `slack_weight` times the mean
+    diagonal of the cost on s^2: the jerk in U that does the most for safety near the nominal. `infeasible` tells which was solved.
     """
 
     def __init__(self, n: int, scale: np.ndarray, V: np.ndarray | None = None, slack_weight: float = 1e4):
@@ -227,7 +227,7 @@ class SafeControlQP:
         self.qp.setup(self.P, np.zeros(n), None, None, self._G, self._h, inf, -np.ones(n), np.ones(n))
         Pr = np.zeros((n + 1, n + 1))
         Pr[:n, :n] = self.P
-        Pr[n, n] = 2.0 * slack_weight
+        Pr[n, n] = 2.0 * slack_weight * float(np.trace(self.P)) / n  # relative to the cost of moving u
         self.Pr = np.asfortranarray(Pr)
         self._Gr = np.zeros((1, n + 1), order="F")
         self._Gr[0, n] = 1.0
