@@ -11,10 +11,10 @@ import numpy as np
 from .dynamics import TAU, step_joints
 from .geometry import CriticalPair, DistanceModel, Obstacle
 from .human import HumanPose, HumanShape, VelocityEstimator, human_capsules
-from .jpc import JerkBuffer, JerkPlanner, Plan
+from .jpc import JerkBuffer, JerkPlanner, Plan, PlanningError
 from .robot import RobotModel
 from .safety import IndexParams, make_filter
-from .tasks import Task, make_task
+from .tasks import Task, at_rest, make_task
 
 
 @dataclass
@@ -105,7 +105,8 @@ class Controller:
         self.infeasible_count = 0
         self.internal_replans = 0
         self.host_replans = 0
-        self._prev_segments: np.ndarray | None = None
+        self._plan_disturbed = False
+        self.last_error: str | None = None
 
     @property
     def state(self) -> np.ndarray:
@@ -131,21 +132,36 @@ class Controller:
         vel = self.velocity.update(segments, tau)
         hand_speed = float(np.linalg.norm(vel[2, 1]))
 
-        # host: a plan when asked for (after its delay), or the next one when the buffer is done
-        host_replan = False
-        if self.buffer.remaining == 0 and self.buffer.plan.ticks > 0 and self.host_due is None:
-            self.task.finished_plan(self.buffer.plan)
+        # host: the next plan when a task plan ran through untouched, or a plan when asked for
+        # (a replan request is answered after the host's delay)
+        host_replan = internal_replan = False
+        if self.buffer.remaining == 0 and self.buffer.plan.goals and self.host_due is None:
+            if not self._plan_disturbed:
+                self.task.finished_plan(self.buffer.plan)
             self.buffer.clear()
             self.host_due = t
         if self.task.wants_replan(self.state, hand, hand_speed) and self.host_due is None:
             self.host_due = t + self.config.host_delay
-        if self.host_due is not None and t >= self.host_due - 1e-12:
-            plan = self.task.plan(self.state, hand)
+        if self.host_due is not None and t >= self.host_due - 1e-12 and not self.was_active:
+            # (a plan that arrives while the filter is acting waits until it lets go)
             self.host_due = None
+            try:
+                plan = self.task.plan(self.state, hand)
+            except PlanningError as e:
+                self.last_error = str(e)
+                self.host_due = t + self.config.host_delay  # ask again
+                plan = None
             if plan is not None:
                 self.buffer.load(plan)
+                self._plan_disturbed = False
                 host_replan = True
                 self.host_replans += 1
+        if self.buffer.remaining == 0 and not at_rest(self.state):
+            # no plan left but the arm still moves (the filter changed its course): the internal
+            # replan brings it to rest; zero jerk would keep its acceleration forever
+            self.buffer.load(Plan(self.planner.stop(self.state)))
+            internal_replan = True
+            self.internal_replans += 1
 
         u_nom = self.buffer.pop()
 
@@ -158,15 +174,17 @@ class Controller:
 
         self.q, self.dq, self.ddq = step_joints(self.q, self.dq, self.ddq, out.u, tau)
 
-        internal_replan = False
+        if out.active:
+            self._plan_disturbed = True
         if out.active and not self.was_active:
             self.triggers += 1
         if self.was_active and not out.active:
             # back in the safe set: come to rest where we are, ask the host for a new plan
             self.buffer.load(Plan(self.planner.stop(self.state)))
-            self.host_due = t + tau + self.config.host_delay
+            if not internal_replan:
+                self.internal_replans += 1
             internal_replan = True
-            self.internal_replans += 1
+            self.host_due = t + tau + self.config.host_delay
         self.was_active = out.active
         if out.infeasible:
             self.infeasible_count += 1

@@ -169,13 +169,72 @@ def linearized_constraint(
     return -(grad @ BJ), value
 
 
-def admissible_jerk(ddq: np.ndarray, limits: Limits, tau: float) -> tuple[np.ndarray, np.ndarray]:
+def stopping_distance(v: np.ndarray, a: np.ndarray, amax: np.ndarray, jmax: np.ndarray) -> np.ndarray:
+    """An upper bound of how far (rad) a joint moving at v >= 0 with acceleration a still travels
+    when it brakes as hard as the limits allow: jerk -jmax until the acceleration is -amax, then
+    -amax, then the jerk back to zero acceleration (the last phase bounded by v A / 2J)."""
+    t1 = np.maximum(a + amax, 0.0) / jmax          # time to ramp the acceleration down to -amax
+    v1 = v + a * t1 - 0.5 * jmax * t1 * t1         # speed at the end of the ramp
+    # if the speed reaches zero during the ramp, the travel is at most that of the whole ramp
+    s1 = np.maximum(v * t1 + 0.5 * a * t1 * t1 - jmax * t1**3 / 6.0, 0.0)
+    v1 = np.maximum(v1, 0.0)
+    peak = np.where(a > 0, v + a * a / (2.0 * jmax), v)  # speed still rises while a ramps down
+    s1 = np.maximum(s1, np.where(v1 <= 0.0, peak * t1, s1))
+    return s1 + v1 * v1 / (2.0 * amax) + v1 * amax / (2.0 * jmax)
+
+
+def _within_joint_limits(q, dq, ddq, u, limits: Limits, tau: float, margin: float) -> np.ndarray:
+    """Per joint: after one tick with jerk u, can the joint still brake before its position
+    limits (less `margin`, rad) and stay under its velocity limit?"""
+    t2, t3 = 0.5 * tau * tau, tau * tau * tau / 6.0
+    p = q + tau * dq + t2 * ddq + t3 * u
+    v = dq + tau * ddq + t2 * u
+    a = ddq + tau * u
+    A, J = limits.acceleration, limits.jerk
+    up = p + stopping_distance(np.maximum(v, 0.0), a, A, J) <= limits.upper - margin
+    down = p - stopping_distance(np.maximum(-v, 0.0), -a, A, J) >= limits.lower + margin
+    vpeak_up = v + np.where(a > 0, a * a / (2.0 * J), 0.0)
+    vpeak_down = v - np.where(a < 0, a * a / (2.0 * J), 0.0)
+    return up & down & (vpeak_up <= limits.velocity) & (vpeak_down >= -limits.velocity)
+
+
+def admissible_jerk(ddq: np.ndarray, limits: Limits, tau: float, q: np.ndarray | None = None,
+                    dq: np.ndarray | None = None, margin: float = 0.0, iters: int = 14) -> tuple[np.ndarray, np.ndarray]:
     """U: the jerk box intersected with the jerks that keep the next joint acceleration within
-    its limit, |ddq + tau u| <= a_max. Returns (lo, hi) (rad/s^3), lo <= hi always."""
+    its limit, |ddq + tau u| <= a_max, and (given q and dq) with the jerks after which every
+    joint can still brake before its position range and within its speed limit (the paper's U
+    has no state limits; without them a cornered arm is driven through its joint stops).
+    Returns (lo, hi) (rad/s^3), lo <= hi always."""
     jmax, amax = limits.jerk, limits.acceleration
     hi = np.minimum(jmax, np.maximum((amax - ddq) / tau, -jmax))
     lo = np.maximum(-jmax, np.minimum((-amax - ddq) / tau, hi))
-    return lo, hi
+    if q is None:
+        return lo, hi
+    ok_hi = _within_joint_limits(q, dq, ddq, hi, limits, tau, margin)
+    ok_lo = _within_joint_limits(q, dq, ddq, lo, limits, tau, margin)
+    if ok_hi.all() and ok_lo.all():
+        return lo, hi
+    # the state limits are monotone in u: bisect the bound of each joint that violates them
+    mid0 = np.clip(np.zeros_like(hi), lo, hi)
+    ok_mid0 = _within_joint_limits(q, dq, ddq, mid0, limits, tau, margin)
+    new_hi, new_lo = hi.copy(), lo.copy()
+    for bound, ok, sign in ((new_hi, ok_hi, 1.0), (new_lo, ok_lo, -1.0)):
+        bad = ~ok
+        if not bad.any():
+            continue
+        inner = np.where(ok_mid0, mid0, -sign * jmax)  # a jerk that is (hopefully) admissible
+        inner = np.clip(inner, lo, hi)
+        outer = bound.copy()
+        for _ in range(iters):
+            mid = 0.5 * (inner + outer)
+            probe = np.where(bad, mid, bound)
+            good = _within_joint_limits(q, dq, ddq, probe, limits, tau, margin)
+            inner = np.where(bad & good, mid, inner)
+            outer = np.where(bad & ~good, mid, outer)
+        bound[bad] = inner[bad]
+    new_hi = np.maximum(new_hi, lo)
+    new_lo = np.minimum(np.maximum(new_lo, lo), new_hi)
+    return new_lo, new_hi
 
 
 # ---- the safe control (14) ------------------------------------------------------------------
@@ -205,10 +264,13 @@ def project_halfspace_box(
 class SafeControlQP:
     """Safe control (14): min (u - u_nom)' V (u - u_nom) s.t. L u >= S, lo <= u <= hi, with piqp.
 
-    The variables are scaled by `scale` (the jerk bound) so the box is about [-1, 1]. When the
-    constraint cannot be met in the box, the relaxed problem adds a slack s >= 0,
-    L u + s >= S (the row scaled to unit norm), with weight `slack_weight` times the mean
-    diagonal of the cost on s^2: the jerk in U that does the most for safety near the nominal. `infeasible` tells which was solved.
+    The variables are scaled by `scale` (the jerk bound), x = u / scale, so the box is about
+    [-1, 1] and the cost is normalised to a mean diagonal of one. When no u in the box meets the
+    constraint, the relaxed problem adds a slack s >= 0 in the units of S (phi * rho),
+    L u + s >= S, with cost `slack_weight` s^2: the jerk in U that buys the most index for the
+    deviation it costs. A pair whose index the arm can barely change (a small L: the closest point
+    near a fixed joint, say) then moves the arm little instead of throwing every joint to its
+    bound. `infeasible` tells which problem was solved.
     """
 
     def __init__(self, n: int, scale: np.ndarray, V: np.ndarray | None = None, slack_weight: float = 1e4):
@@ -218,7 +280,8 @@ class SafeControlQP:
         if V.shape != (n, n) or not np.all(np.linalg.eigvalsh(0.5 * (V + V.T)) > 0):
             raise InvalidParameter(f"V must be a positive definite {n}x{n} matrix")
         D = np.diag(self.scale)
-        self.P = np.asfortranarray(2.0 * D @ V @ D)
+        P = D @ V @ D
+        self.P = np.asfortranarray(2.0 * P / np.mean(np.diag(P)))
         self._G = np.zeros((1, n), order="F")
         self._h = np.zeros(1)
         inf = np.array([np.inf])
@@ -227,13 +290,12 @@ class SafeControlQP:
         self.qp.setup(self.P, np.zeros(n), None, None, self._G, self._h, inf, -np.ones(n), np.ones(n))
         Pr = np.zeros((n + 1, n + 1))
         Pr[:n, :n] = self.P
-        Pr[n, n] = 2.0 * slack_weight * float(np.trace(self.P)) / n  # relative to the cost of moving u
-        self.Pr = np.asfortranarray(Pr)
+        Pr[n, n] = 2.0 * slack_weight
         self._Gr = np.zeros((1, n + 1), order="F")
         self._Gr[0, n] = 1.0
         self.relaxed = piqp.DenseSolver()
         self.relaxed.settings.verbose = False
-        self.relaxed.setup(self.Pr, np.zeros(n + 1), None, None, self._Gr, self._h, inf,
+        self.relaxed.setup(np.asfortranarray(Pr), np.zeros(n + 1), None, None, self._Gr, self._h, inf,
                            np.r_[-np.ones(n), 0.0], np.r_[np.ones(n), np.inf])
         self.last_status = None
 
@@ -241,24 +303,20 @@ class SafeControlQP:
         """Returns (u, infeasible). u always lies in [lo, hi]."""
         sc = self.scale
         x_nom, xl, xu = u_nom / sc, lo / sc, hi / sc
-        Ls = L * sc
-        norm = float(np.linalg.norm(Ls))
-        if norm < 1e-12:  # the control cannot change the index: nothing to do but the nominal
-            return np.clip(u_nom, lo, hi), S > 0.0
-        Ls /= norm
-        Sn = S / norm
+        Lx = L * sc
         c = -(self.P @ x_nom)
-        best = float(np.where(Ls > 0, Ls * xu, Ls * xl).sum())
-        if best >= Sn:
-            self._G[0] = Ls
-            self._h[0] = Sn
+        best = float(np.where(Lx > 0, Lx * xu, Lx * xl).sum())
+        if best >= S:
+            norm = float(np.linalg.norm(Lx))  # unit row: better conditioned
+            self._G[0] = Lx / norm
+            self._h[0] = S / norm
             self.qp.update(c=c, G=self._G, h_l=self._h, x_l=xl, x_u=xu)
             status = self.qp.solve()
             self.last_status = status
             if status == piqp.PIQP_SOLVED:
                 return np.clip(self.qp.result.x * sc, lo, hi), False
-        self._Gr[0, : self.n] = Ls
-        self._h[0] = Sn
+        self._Gr[0, : self.n] = Lx
+        self._h[0] = S
         self.relaxed.update(c=np.r_[c, 0.0], G=self._Gr, h_l=self._h,
                             x_l=np.r_[xl, 0.0], x_u=np.r_[xu, np.inf])
         status = self.relaxed.solve()
@@ -266,7 +324,7 @@ class SafeControlQP:
         if status == piqp.PIQP_SOLVED:
             return np.clip(self.relaxed.result.x[: self.n] * sc, lo, hi), True
         # the LP on the box: the vertex that maximises L u
-        return np.where(Ls > 0, hi, lo), True
+        return np.where(Lx > 0, hi, lo), True
 
 
 # ---- filters -----------------------------------------------------------------------------------
@@ -337,7 +395,7 @@ class JSSAFilter(SafetyFilter):
         phi = safety_index(d, d_dot, d_ddot, p)
         Delta = predicted_relative_state(pk.p, pk.v, pk.a, pk.drift, pair.agent_point, pair.agent_velocity, tau)
         L, S = linearized_constraint(Delta, self.BC @ pk.J, p, r, index_bound(phi, p, tau))
-        lo, hi = admissible_jerk(ddq, self.robot.limits, tau)
+        lo, hi = admissible_jerk(ddq, self.robot.limits, tau, q, dq)
         u0 = np.clip(u_nom, lo, hi)
         if float(L @ u0) >= S:
             return FilterOutput(u0, bool(np.any(u0 != u_nom)), False, pair.distance, d_dot, d_ddot, phi,
@@ -379,7 +437,7 @@ class SSAFilter(SafetyFilter):
         L, S = linearized_constraint(Delta, self.B_acc @ pk.J, p, r, index_bound(phi, p, tau))
         amax = self.robot.limits.acceleration
         a_nom = np.clip(ddq + tau * u_nom, -amax, amax)
-        lo, hi = admissible_jerk(ddq, self.robot.limits, tau)
+        lo, hi = admissible_jerk(ddq, self.robot.limits, tau, q, dq)
         if float(L @ a_nom) >= S:
             u = np.clip(u_nom, lo, hi)
             return self._output(u, bool(np.any(u != u_nom)), False, delta, pair, phi)
