@@ -71,7 +71,7 @@ class JerkPlanner:
     """Plans jerk sequences within `scale` times the limits (0 < scale <= 1)."""
 
     def __init__(self, limits: Limits, tau: float, scale: float = 0.5, min_segment_time: float = 0.4,
-                 max_iterations: int = 40, max_plan_time: float = 30.0):
+                 max_iterations: int = 40, max_plan_time: float = 30.0, min_stop_time: float = 0.2):
         if not (0.0 < scale <= 1.0):
             raise ValueError(f"planner speed scale {scale!r} must be in (0, 1]")
         self.limits = limits
@@ -80,6 +80,7 @@ class JerkPlanner:
         self.min_segment_time = min_segment_time
         self.max_iterations = max_iterations
         self.max_plan_time = max_plan_time
+        self.min_stop_time = min_stop_time  # s: a shorter stop is a deadbeat kick, not a stop
 
     def _limit_ratio(self, x0, jerks, scale) -> float:
         """Largest |value| / limit over the plan. A start state already beyond the scaled limits
@@ -121,7 +122,7 @@ class JerkPlanner:
         the internal replan. Uses 80% of the limits by default (a margin for the filter)."""
         lim = self.limits
         T = max(
-            2.0 * self.tau,
+            self.min_stop_time,
             float(np.max(1.5 * np.abs(x0[1]) / (scale * lim.acceleration))),
             float(np.max(2.0 * np.abs(x0[2]) / (scale * lim.jerk))),
             float(np.max(np.sqrt(6.0 * np.abs(x0[1]) / (scale * lim.jerk)))),

@@ -172,15 +172,12 @@ def linearized_constraint(
 def stopping_distance(v: np.ndarray, a: np.ndarray, amax: np.ndarray, jmax: np.ndarray) -> np.ndarray:
     """An upper bound of how far (rad) a joint moving at v >= 0 with acceleration a still travels
     when it brakes as hard as the limits allow: jerk -jmax until the acceleration is -amax, then
-    -amax, then the jerk back to zero acceleration (the last phase bounded by v A / 2J)."""
+    -amax, then the jerk back to zero acceleration (that last phase bounded by v amax / 2 jmax).
+    While the acceleration ramps down the speed can still rise, to at most v + a^2 / 2 jmax."""
     t1 = np.maximum(a + amax, 0.0) / jmax          # time to ramp the acceleration down to -amax
-    v1 = v + a * t1 - 0.5 * jmax * t1 * t1         # speed at the end of the ramp
-    # if the speed reaches zero during the ramp, the travel is at most that of the whole ramp
-    s1 = np.maximum(v * t1 + 0.5 * a * t1 * t1 - jmax * t1**3 / 6.0, 0.0)
-    v1 = np.maximum(v1, 0.0)
-    peak = np.where(a > 0, v + a * a / (2.0 * jmax), v)  # speed still rises while a ramps down
-    s1 = np.maximum(s1, np.where(v1 <= 0.0, peak * t1, s1))
-    return s1 + v1 * v1 / (2.0 * amax) + v1 * amax / (2.0 * jmax)
+    v1 = np.maximum(v + a * t1 - 0.5 * jmax * t1 * t1, 0.0)  # speed left after the ramp
+    v_peak = v + np.maximum(a, 0.0) ** 2 / (2.0 * jmax)
+    return v_peak * t1 + v1 * v1 / (2.0 * amax) + v1 * amax / (2.0 * jmax)
 
 
 def _within_joint_limits(q, dq, ddq, u, limits: Limits, tau: float, margin: float) -> np.ndarray:
@@ -209,6 +206,13 @@ def admissible_jerk(ddq: np.ndarray, limits: Limits, tau: float, q: np.ndarray |
     hi = np.minimum(jmax, np.maximum((amax - ddq) / tau, -jmax))
     lo = np.maximum(-jmax, np.minimum((-amax - ddq) / tau, hi))
     if q is None:
+        return lo, hi
+    # fast path: with any jerk in the box, can every joint still brake well inside its limits?
+    v_worst = np.abs(dq) + tau * np.abs(ddq) + 0.5 * tau * tau * jmax
+    a_worst = np.minimum(np.abs(ddq) + tau * jmax, amax)
+    reach = np.abs(dq) * tau + stopping_distance(v_worst, a_worst, amax, jmax) + tau * tau * jmax
+    if (np.all(q + reach < limits.upper - margin) and np.all(q - reach > limits.lower + margin)
+            and np.all(v_worst + a_worst * a_worst / (2.0 * jmax) <= limits.velocity)):
         return lo, hi
     ok_hi = _within_joint_limits(q, dq, ddq, hi, limits, tau, margin)
     ok_lo = _within_joint_limits(q, dq, ddq, lo, limits, tau, margin)

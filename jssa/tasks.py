@@ -88,8 +88,8 @@ class HandoverTask(Task):
 
     name = "handover"
 
-    def __init__(self, robot, planner, standoff=(0.0, 0.0, 0.15), replan_distance: float = 0.04,
-                 done_tolerance: float = 0.02, still_speed: float = 0.05, segment_time: float = 1.5):
+    def __init__(self, robot, planner, standoff=(0.0, 0.0, 0.3), replan_distance: float = 0.04,
+                 done_tolerance: float = 0.02, still_speed: float = 0.05, segment_time: float = 2.0):
         super().__init__(robot, planner)
         self.standoff = np.asarray(standoff, dtype=float)
         self.replan_distance = replan_distance
