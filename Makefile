@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/jssa-demo
+	$(BIN)/jssa run approach_retreat --record recordings/approach_retreat.rrd
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
