@@ -2,6 +2,8 @@
 
     jssa run SCENARIO.toml [--algo jssa|ssa|none] [--lambda1 F] [--lambda2 F] [--dmin F]
              [--eta F] [--record PATH.rrd] [--json PATH]
+    jssa sweep SCENARIO --lambda1 6 7 8 --lambda2 6 7 8 [--json PATH] [--markdown PATH]
+    jssa compare SCENARIO --algos jssa ssa none [--png DIR] [--json PATH] [--markdown PATH]
 """
 
 from __future__ import annotations
@@ -49,6 +51,49 @@ def _run(args) -> int:
     return 0
 
 
+def _write(path: str | None, text: str, what: str) -> None:
+    if path:
+        out = Path(path)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
+        print(f"{what}: {out}")
+
+
+def _sweep(args) -> int:
+    from .experiments import sweep, sweep_markdown
+
+    load_scenario(args.scenario)  # fail early, with the file and key, on a bad scenario
+    cells = sweep(args.scenario, args.lambda1, args.lambda2, d_min=args.dmin, workers=args.workers)
+    table = sweep_markdown(cells)
+    print(table)
+    _write(args.json, json.dumps(cells, indent=2) + "\n", "cells")
+    _write(args.markdown, table, "table")
+    return 0
+
+
+def _compare(args) -> int:
+    from .experiments import compare, compare_markdown, profile_figure
+
+    load_scenario(args.scenario)
+    params = IndexParams(d_min=args.dmin, lambda1=args.lambda1, lambda2=args.lambda2)
+    runs = compare(args.scenario, args.algos, params, workers=args.workers)
+    table = compare_markdown(runs)
+    print(table)
+    _write(args.json, json.dumps(runs, indent=2) + "\n", "runs")
+    _write(args.markdown, table, "table")
+    if args.png:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            print("jssa: error: --png needs matplotlib (pip install -e '.[report]')", file=sys.stderr)
+            return EXIT_USAGE
+        name = Path(args.scenario).stem
+        for algo in args.algos:
+            p = IndexParams(d_min=args.dmin, lambda1=args.lambda1, lambda2=0.0 if algo == "ssa" else args.lambda2)
+            print(f"figure: {profile_figure(args.scenario, algo, p, Path(args.png) / f'{name}-{algo}.png')}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="jssa", description="Jerk-based safe set algorithm on a FANUC LR Mate 200iD/7L, headless.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -62,6 +107,28 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--record", metavar="PATH.rrd", default=None, help="write a rerun recording")
     run.add_argument("--json", metavar="PATH", default=None, help="write the metrics as JSON")
     run.set_defaults(func=_run)
+
+    sw = sub.add_parser("sweep", help="the paper's Table I: one run per (lambda1, lambda2), in parallel")
+    sw.add_argument("scenario")
+    sw.add_argument("--lambda1", type=float, nargs="+", default=[6.0, 7.0, 8.0])
+    sw.add_argument("--lambda2", type=float, nargs="+", default=[6.0, 7.0, 8.0])
+    sw.add_argument("--dmin", type=float, default=0.05)
+    sw.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
+    sw.add_argument("--json", metavar="PATH", default=None)
+    sw.add_argument("--markdown", metavar="PATH", default=None)
+    sw.set_defaults(func=_sweep)
+
+    cp = sub.add_parser("compare", help="JSSA vs SSA vs no filter on one scenario (Fig. 6 / Fig. 8)")
+    cp.add_argument("scenario")
+    cp.add_argument("--algos", nargs="+", choices=ALGORITHMS, default=list(ALGORITHMS))
+    cp.add_argument("--lambda1", type=float, default=3.0)
+    cp.add_argument("--lambda2", type=float, default=1.0)
+    cp.add_argument("--dmin", type=float, default=0.05)
+    cp.add_argument("--workers", type=int, default=None)
+    cp.add_argument("--png", metavar="DIR", default=None, help="write each algorithm's profile as a PNG")
+    cp.add_argument("--json", metavar="PATH", default=None)
+    cp.add_argument("--markdown", metavar="PATH", default=None)
+    cp.set_defaults(func=_compare)
     return p
 
 
