@@ -4,6 +4,7 @@
              [--eta F] [--record PATH.rrd] [--json PATH]
     jssa sweep SCENARIO --lambda1 6 7 8 --lambda2 6 7 8 [--json PATH] [--markdown PATH]
     jssa compare SCENARIO --algos jssa ssa none [--png DIR] [--json PATH] [--markdown PATH]
+    jssa bench [--steps N] [--tau S] [--json PATH]
 """
 
 from __future__ import annotations
@@ -94,6 +95,15 @@ def _compare(args) -> int:
     return 0
 
 
+def _bench(args) -> int:
+    from .bench import bench, format_bench
+
+    result = bench(min_steps=args.steps, algos=args.algos, tau=args.tau)
+    print(format_bench(result))
+    _write(args.json, json.dumps(result, indent=2) + "\n", "figures")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="jssa", description="Jerk-based safe set algorithm on a FANUC LR Mate 200iD/7L, headless.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -129,6 +139,13 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--json", metavar="PATH", default=None)
     cp.add_argument("--markdown", metavar="PATH", default=None)
     cp.set_defaults(func=_compare)
+
+    bn = sub.add_parser("bench", help="step latency (median, p99, max) against the native library floor")
+    bn.add_argument("--steps", type=int, default=20000, help="at least this many steps per algorithm")
+    bn.add_argument("--algos", nargs="+", choices=("jssa", "ssa"), default=["jssa", "ssa"])
+    bn.add_argument("--tau", type=float, default=0.008, help="sample time in s (0.001: the 1 kHz interface)")
+    bn.add_argument("--json", metavar="PATH", default=None)
+    bn.set_defaults(func=_bench)
     return p
 
 

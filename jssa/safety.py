@@ -81,16 +81,17 @@ def safety_index(d: float, d_dot: float, d_ddot: float, p: IndexParams) -> float
 
 
 def distance_derivatives(delta: np.ndarray, radius_sum: float) -> tuple[float, float, float]:
-    """Distance and its derivatives from the relative state (12).
+    """Distance and its derivatives from the relative state (12):
 
-    rho^2 = dp'dp (U1), rho rho-dot = dp'dv (U2), rho rho-ddot = -rho rho-dot^2/rho... i.e.
-    rho-ddot = (dv'dv + dp'da - rho-dot^2) / rho (U3, U4). Returns (d, d-dot, d-ddot) with
-    d = rho - radius_sum (m, m/s, m/s^2).
+        rho^2 = dp'dp (U1),   rho-dot = dp'dv / rho (U2),
+        rho-ddot = (dv'dv + dp'da - rho-dot^2) / rho (U3, U4).
+
+    Returns (d, d-dot, d-ddot) with d = rho - radius_sum (m, m/s, m/s^2).
     """
-    dp, dv, da = delta[0:3], delta[3:6], delta[6:9]
-    rho = max(math.sqrt(float(dp @ dp)), RHO_MIN)
-    d_dot = float(dp @ dv) / rho
-    d_ddot = (float(dv @ dv) + float(dp @ da) - d_dot * d_dot) / rho
+    px, py, pz, vx, vy, vz, ax, ay, az = delta.tolist()  # floats: far cheaper than 3-vector numpy
+    rho = max(math.sqrt(px * px + py * py + pz * pz), RHO_MIN)
+    d_dot = (px * vx + py * vy + pz * vz) / rho
+    d_ddot = (vx * vx + vy * vy + vz * vz + px * ax + py * ay + pz * az - d_dot * d_dot) / rho
     return rho - radius_sum, d_dot, d_ddot
 
 
@@ -106,19 +107,21 @@ def index_times_distance(delta: np.ndarray, p: IndexParams, radius_sum: float) -
         d/d dv = (2 lambda2 w / rho^2 - lambda1) dp - 2 lambda2 dv
         d/d da = -lambda2 dp
     """
-    dp, dv, da = delta[0:3], delta[3:6], delta[6:9]
+    px, py, pz, vx, vy, vz, ax, ay, az = delta.tolist()
     l1, l2 = p.lambda1, p.lambda2
-    rho = max(math.sqrt(float(dp @ dp)), RHO_MIN)
+    rho = max(math.sqrt(px * px + py * py + pz * pz), RHO_MIN)
     d = rho - radius_sum
-    w = float(dp @ dv)
+    w = px * vx + py * vy + pz * vz
     w_rho2 = w / (rho * rho)
     margin = p.d_min * p.d_min - d * d
-    value = margin * rho - l1 * w - l2 * (float(dv @ dv) + float(dp @ da) - w * w_rho2)
+    value = margin * rho - l1 * w - l2 * (vx * vx + vy * vy + vz * vz + px * ax + py * ay + pz * az - w * w_rho2)
     dw = 2.0 * l2 * w_rho2 - l1
-    grad = np.empty(9)
-    grad[0:3] = ((margin - 2.0 * d * rho - 2.0 * l2 * w * w_rho2 / rho) / rho) * dp + dw * dv - l2 * da
-    grad[3:6] = dw * dp - 2.0 * l2 * dv
-    grad[6:9] = -l2 * dp
+    cp = (margin - 2.0 * d * rho - 2.0 * l2 * w * w_rho2 / rho) / rho
+    grad = np.array([
+        cp * px + dw * vx - l2 * ax, cp * py + dw * vy - l2 * ay, cp * pz + dw * vz - l2 * az,
+        dw * px - 2.0 * l2 * vx, dw * py - 2.0 * l2 * vy, dw * pz - 2.0 * l2 * vz,
+        -l2 * px, -l2 * py, -l2 * pz,
+    ])
     return value, grad
 
 
