@@ -115,8 +115,15 @@ class Controller:
 
     def stop(self) -> None:
         """Bring the arm to rest with bounded jerk (the internal replan), dropping the plan."""
-        self.buffer.load(Plan(self.planner.stop(self.state)))
+        self._load_stop()
         self.host_due = None
+
+    def _load_stop(self) -> None:
+        """The internal replan: a bounded-jerk stop where the arm is (kept as is if none exists)."""
+        try:
+            self.buffer.load(Plan(self.planner.stop(self.state)))
+        except PlanningError as e:
+            self.last_error = str(e)
 
     # ---- one tick -----------------------------------------------------------------------------
     def step(self, pose: HumanPose) -> Tick:
@@ -159,7 +166,7 @@ class Controller:
         if self.buffer.remaining == 0 and not at_rest(self.state):
             # no plan left but the arm still moves (the filter changed its course): the internal
             # replan brings it to rest; zero jerk would keep its acceleration forever
-            self.buffer.load(Plan(self.planner.stop(self.state)))
+            self._load_stop()
             internal_replan = True
             self.internal_replans += 1
 
@@ -180,7 +187,7 @@ class Controller:
             self.triggers += 1
         if self.was_active and not out.active:
             # back in the safe set: come to rest where we are, ask the host for a new plan
-            self.buffer.load(Plan(self.planner.stop(self.state)))
+            self._load_stop()
             if not internal_replan:
                 self.internal_replans += 1
             internal_replan = True

@@ -91,8 +91,8 @@ class VelocityEstimator:
 
     A first-order low-pass filter of the finite difference, with time constant `time_constant`
     (s), each component clipped to +-`max_speed` (m/s). The first sample gives zero velocity (no
-    jump: design note 3); a sample that moves the body further than `max_speed * dt` is a teleport
-    (a reset or a new scenario) and restarts the estimate at zero.
+    jump: design note 3); a sample that moves a point faster than 10 `max_speed` is a teleport (a
+    reset or a new scenario) and restarts the estimate at zero.
     """
 
     def __init__(self, time_constant: float = 0.04, max_speed: float = 3.0):

@@ -82,16 +82,16 @@ class JerkPlanner:
         self.max_plan_time = max_plan_time
         self.min_stop_time = min_stop_time  # s: a shorter stop is a deadbeat kick, not a stop
 
-    def _limit_ratio(self, x0, jerks, scale) -> float:
-        """Largest |value| / limit over the plan. A start state already beyond the scaled limits
-        (a plan from a moving arm) is allowed up to the true limits."""
-        lim = self.limits
+    def _limit_ratio(self, x0, jerks, scale, joints=slice(None)) -> float:
+        """Largest |value| / limit over the plan of the given joints. A start state already beyond
+        the scaled limits (a plan from a moving arm) is allowed up to the true limits."""
+        jerk, acc, vel = self.limits.jerk[joints], self.limits.acceleration[joints], self.limits.velocity[joints]
         states = rollout(x0, jerks, self.tau)
-        reach_v = np.abs(x0[1]) + x0[2] ** 2 / (2.0 * scale * lim.jerk)  # speed it cannot avoid
-        acc_lim = np.minimum(np.maximum(scale * lim.acceleration, np.abs(x0[2])), lim.acceleration)
-        vel_lim = np.minimum(np.maximum(scale * lim.velocity, 1.02 * reach_v), lim.velocity)
+        reach_v = np.abs(x0[1]) + x0[2] ** 2 / (2.0 * scale * jerk)  # speed it cannot avoid
+        acc_lim = np.minimum(np.maximum(scale * acc, np.abs(x0[2])), acc)
+        vel_lim = np.minimum(np.maximum(scale * vel, 1.02 * reach_v), vel)
         return max(
-            float(np.max(np.abs(jerks) / (scale * lim.jerk))),
+            float(np.max(np.abs(jerks) / (scale * jerk))),
             float(np.max(np.abs(states[:, 2]) / acc_lim)),
             float(np.max(np.abs(states[:, 1]) / vel_lim)),
         )
@@ -119,25 +119,30 @@ class JerkPlanner:
 
     def stop(self, x0: np.ndarray, scale: float = 0.8) -> np.ndarray:
         """Jerks that bring every joint to rest (zero velocity and acceleration) wherever it ends:
-        the internal replan. Uses 80% of the limits by default (a margin for the filter)."""
+        the internal replan. Each joint gets the stop it needs (at least `min_stop_time`), padded
+        with zero jerk after it; 80% of the limits by default (a margin for the filter)."""
         lim = self.limits
-        T = max(
-            self.min_stop_time,
-            float(np.max(1.5 * np.abs(x0[1]) / (scale * lim.acceleration))),
-            float(np.max(2.0 * np.abs(x0[2]) / (scale * lim.jerk))),
-            float(np.max(np.sqrt(6.0 * np.abs(x0[1]) / (scale * lim.jerk)))),
-        )
-        goal = np.zeros_like(x0)
-        return self._stretch(x0, goal, T, [1, 2], scale)
+        T = np.maximum.reduce([
+            np.full(x0.shape[1], self.min_stop_time),
+            1.5 * np.abs(x0[1]) / (scale * lim.acceleration),
+            2.0 * np.abs(x0[2]) / (scale * lim.jerk),
+            np.sqrt(6.0 * np.abs(x0[1]) / (scale * lim.jerk)),
+        ])
+        parts = [self._stretch(x0[:, [j]], np.zeros((3, 1)), float(T[j]), [1, 2], scale, joints=[j])[:, 0]
+                 for j in range(x0.shape[1])]
+        out = np.zeros((max(len(p) for p in parts), x0.shape[1]))
+        for j, p in enumerate(parts):
+            out[: len(p), j] = p
+        return out
 
-    def _stretch(self, x0, goal, T, rows, scale) -> np.ndarray:
+    def _stretch(self, x0, goal, T, rows, scale, joints=slice(None)) -> np.ndarray:
         """The least-norm jerks for the shortest N >= T / tau found whose rollout holds the limits;
         if none holds at `scale`, the same search at the full limits."""
         for s in (scale, 1.0) if scale < 1.0 else (scale,):
             N = max(len(rows), int(math.ceil(T / self.tau - 1e-9)))
             for _ in range(self.max_iterations):
                 jerks = self._solve(x0, goal, N, rows)
-                ratio = self._limit_ratio(x0, jerks, s)
+                ratio = self._limit_ratio(x0, jerks, s, joints)
                 if ratio <= 1.0:
                     return jerks
                 N = int(math.ceil(N * max(1.05, min(ratio ** (1.0 / 3.0), 2.0))))

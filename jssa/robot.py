@@ -173,4 +173,7 @@ class RobotModel:
                                          pin.LOCAL_WORLD_ALIGNED)[:3]
             dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(3), err)
             q = np.clip(q + dq, lo, hi)
+        else:
+            pin.framesForwardKinematics(self.model, self.data, q)
+            err_norm = float(np.linalg.norm(target - self.data.oMf[self.tool_frame_id].translation))
         return q, err_norm

@@ -315,6 +315,8 @@ class SafeControlQP:
         best = float(np.where(Lx > 0, Lx * xu, Lx * xl).sum())
         if best >= S:
             norm = float(np.linalg.norm(Lx))  # unit row: better conditioned
+            if norm == 0.0:  # no control authority, and the constraint holds (S <= 0)
+                return np.clip(u_nom, lo, hi), False
             self._G[0] = Lx / norm
             self._h[0] = S / norm
             self.qp.update(c=c, G=self._G, h_l=self._h, x_l=xl, x_u=xu)
@@ -407,7 +409,7 @@ class JSSAFilter(SafetyFilter):
         if float(L @ u0) >= S:
             return FilterOutput(u0, bool(np.any(u0 != u_nom)), False, pair.distance, d_dot, d_ddot, phi,
                                 float(np.linalg.norm(delta[3:6])), float(np.linalg.norm(delta[6:9])))
-        u, infeasible = self.qp.solve(u0, L, S, lo, hi)
+        u, infeasible = self.qp.solve(u_nom, L, S, lo, hi)
         return FilterOutput(u, True, infeasible, pair.distance, d_dot, d_ddot, phi,
                             float(np.linalg.norm(delta[3:6])), float(np.linalg.norm(delta[6:9])))
 

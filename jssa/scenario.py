@@ -26,19 +26,32 @@ wrong, in one line (`ScenarioError`).
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
+from functools import lru_cache
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from .dynamics import TAU
 from .geometry import Obstacle
 from .human import HumanPose
+from .safety import InvalidParameter, check_lambdas
 
 TASKS = ("home", "waypoints", "handover")
 ALGORITHMS = ("jssa", "ssa", "none")
 SCENARIOS = Path(__file__).resolve().parent.parent / "assets" / "scenarios"
+
+
+@lru_cache(maxsize=1)
+def joint_range_deg() -> tuple[np.ndarray, np.ndarray]:
+    """The shipped arm's joint range (deg), for checking start postures and waypoints."""
+    from .robot import RobotModel
+
+    lim = RobotModel().limits
+    return np.degrees(lim.lower), np.degrees(lim.upper)
 
 
 class ScenarioError(ValueError):
@@ -85,7 +98,7 @@ class _Reader:
         for k in data:
             if k not in allowed:
                 self.fail(f"{key}.{k}" if key else k, f"unknown key (expected one of: {', '.join(sorted(allowed))})")
-        for k in required:
+        for k in sorted(required):
             if k not in data:
                 self.fail(f"{key}.{k}" if key else k, "missing")
         return data
@@ -109,6 +122,14 @@ class _Reader:
             self.fail(key, f"must be a list of {n} numbers, got {value!r}")
         return np.array([self.number(v, f"{key}[{i}]") for i, v in enumerate(value)])
 
+    def joints(self, value, key: str, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+        q = self.vector(value, key, len(lower))
+        bad = np.flatnonzero((q < lower - 1e-9) | (q > upper + 1e-9))
+        if bad.size:
+            i = int(bad[0])
+            self.fail(f"{key}[{i}]", f"joint {i + 1} at {q[i]:g} deg is outside its range [{lower[i]:g}, {upper[i]:g}] deg")
+        return q
+
     def samples(self, value, key: str, width: int) -> np.ndarray:
         if not isinstance(value, list) or not value:
             self.fail(key, f"must be a non-empty list of [t, ...] rows of {width} numbers")
@@ -128,22 +149,23 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
     r.table(data, "", {"name", "duration", "robot", "human", "obstacles", "safety"}, {"name", "duration", "human"})
     if not isinstance(data["name"], str) or not data["name"]:
         r.fail("name", "must be a non-empty string")
-    sc = Scenario(name=data["name"], duration=r.number(data["duration"], "duration", positive=True, high=3600.0),
+    sc = Scenario(name=data["name"], duration=r.number(data["duration"], "duration", low=TAU, high=3600.0),
                   source=source)
     robot = r.table(data.get("robot", {}), "robot", {"task", "start", "waypoints", "segment_time"})
     task = robot.get("task", "home")
     if task not in TASKS:
         r.fail("robot.task", f"unknown task {task!r} (expected one of: {', '.join(TASKS)})")
     sc.task = task
+    lower, upper = joint_range_deg()
     if "start" in robot:
-        sc.start_deg = r.vector(robot["start"], "robot.start", 6)
+        sc.start_deg = r.joints(robot["start"], "robot.start", lower, upper)
     if "segment_time" in robot:
         sc.segment_time = r.number(robot["segment_time"], "robot.segment_time", positive=True)
     if task == "waypoints":
         wps = robot.get("waypoints")
         if not isinstance(wps, list) or not wps:
             r.fail("robot.waypoints", "task 'waypoints' needs a non-empty list of 6-number joint positions (deg)")
-        sc.waypoints_deg = [r.vector(w, f"robot.waypoints[{i}]", 6) for i, w in enumerate(wps)]
+        sc.waypoints_deg = [r.joints(w, f"robot.waypoints[{i}]", lower, upper) for i, w in enumerate(wps)]
     elif "waypoints" in robot:
         r.fail("robot.waypoints", f"only used with task = 'waypoints', not {task!r}")
     human = r.table(data["human"], "human", {"path", "right_hand"}, {"path"})
@@ -156,6 +178,11 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
     if "algorithm" in safety and safety["algorithm"] not in ALGORITHMS:
         r.fail("safety.algorithm", f"unknown algorithm {safety['algorithm']!r} (expected one of: {', '.join(ALGORITHMS)})")
     sc.safety = {k: (v if k == "algorithm" else r.number(v, f"safety.{k}", low=0.0)) for k, v in safety.items()}
+    if "lambda1" in sc.safety or "lambda2" in sc.safety:
+        try:
+            check_lambdas(sc.safety.get("lambda1", 3.0), sc.safety.get("lambda2", 1.0))
+        except InvalidParameter as e:
+            r.fail("safety.lambda2" if "lambda2" in sc.safety else "safety.lambda1", str(e))
     obstacles = data.get("obstacles", [])
     if not isinstance(obstacles, list):
         r.fail("obstacles", "must be an array of tables ([[obstacles]])")
@@ -189,6 +216,10 @@ def load_scenario(path: Path | str) -> Scenario:
             data = tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{p}: not valid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"{p}: not UTF-8 text ({e.reason} at byte {e.start})") from None
+    except OSError as e:
+        raise ScenarioError(f"{p}: cannot be read: {e.strerror or e}") from None
     return parse_scenario(data, str(p))
 
 
@@ -198,12 +229,12 @@ def _fmt(v: float) -> str:
 
 def dump_scenario(sc: Scenario) -> str:
     """The scenario as TOML text that `load_scenario` reads back to the same scenario."""
-    lines = [f'name = "{sc.name}"', f"duration = {_fmt(sc.duration)}", "", "[robot]", f'task = "{sc.task}"']
+    lines = [f"name = {json.dumps(sc.name)}", f"duration = {_fmt(sc.duration)}", "", "[robot]", f'task = "{sc.task}"',
+             f"segment_time = {_fmt(sc.segment_time)}"]
     if sc.start_deg is not None:
         lines.append("start = [" + ", ".join(_fmt(v) for v in sc.start_deg) + "]")
     if sc.waypoints_deg:
         lines.append("waypoints = [" + ", ".join("[" + ", ".join(_fmt(v) for v in w) + "]" for w in sc.waypoints_deg) + "]")
-        lines.append(f"segment_time = {_fmt(sc.segment_time)}")
     lines += ["", "[human]", "path = ["]
     lines += ["  [" + ", ".join(_fmt(v) for v in row) + "]," for row in sc.path]
     lines.append("]")

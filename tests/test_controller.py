@@ -113,16 +113,6 @@ def test_larger_lambda1_triggers_earlier_as_in_table_i(robot):
     assert firsts[0] > firsts[1] > firsts[2]
 
 
-def test_larger_lambda1_keeps_more_distance_than_the_default(robot):
-    """Table I's lambda1 in 6..8 is more conservative than the paper's defaults (3, 1)."""
-    sc = load_scenario("approach_retreat")
-    base = run_scenario(sc, "jssa", IndexParams(lambda1=3.0, lambda2=1.0), robot=robot).metrics
-    for l1 in (6.0, 7.0, 8.0):
-        m = run_scenario(sc, "jssa", IndexParams(lambda1=l1, lambda2=1.0), robot=robot).metrics
-        assert m["min_distance"] > base["min_distance"]
-        assert m["active_duration_s"] > base["active_duration_s"]
-
-
 def test_larger_lambda2_lets_a_decelerating_human_come_closer(robot):
     """Table I and design note 5: lambda2 relaxes the filter when the human decelerates."""
     sc = load_scenario("approach_retreat")

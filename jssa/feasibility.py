@@ -1,0 +1,721 @@
+"""Feasibility of the safety index: condition (7) checked by sampling, and a sufficient condition
+on (lambda1, lambda2) derived from it (the paper leaves both as future work, Sec. III-A).
+
+Condition (7) (paper Sec. III-A):
+
+    max_{x : phi(x) = 0}  min_{u in U}  phi-dot(x, u)  <=  0,
+
+i.e. at every state on the boundary of the safe set of the index (6) some admissible jerk keeps
+the index from growing. Here everything is continuous time, as the theorem of [9] that (7) feeds.
+
+The boundary phi-dot (derivation, the formula behind `phi_dot_min`)
+----------------------------------------------------------------------
+M (robot) and H (human) are the critical pair of points, both on capsule axes; delta = M - H =
+[dp; dv; da], rho = |dp|, e = dp / rho (the unit normal from H to M), d = rho - r (r the sum of
+the radii; d-dot = rho-dot etc., see jssa.safety). The human follows the constant-velocity model
+(4): a_H = 0 and j_H = 0, so da = a_M and the relative jerk is the point jerk (10),
+
+    dj = J u + drift,   drift = J-ddot theta-dot + 2 J-dot theta-ddot   (RobotModel.point_kinematics).
+
+From (12), rho rho-dot = dp'dv and rho rho-ddot = dv'dv + dp'da - rho-dot^2; differentiating the
+second once more gives rho-dot rho-ddot + rho rho-dddot = 3 dv'da + dp'dj - 2 rho-dot rho-ddot:
+
+    d-dddot = e'(J u + drift) + 3 (dv'da - d-dot d-ddot) / rho.
+
+With (6), phi-dot = -2 d d-dot - lambda1 d-ddot - lambda2 d-dddot, so phi-dot is affine in u:
+
+    phi-dot(x, u) = c0(x) - lambda2 g(x)' u,        g = J' e  (the directional jerk gain, m/rad),
+    c0 = -2 d d-dot - lambda1 d-ddot - lambda2 [e' drift + 3 (dv'da - d-dot d-ddot) / rho].
+
+U is a box [lo, hi] (the jerk box, intersected with the next-acceleration box and the
+joint-limit braking box, `jssa.safety.admissible_jerk`), so the inner LP of (7) is solved at a
+vertex, u*_i = hi_i if g_i > 0 else lo_i, in closed form:
+
+    min_{u in U} phi-dot = c0 - lambda2 G(x),    G(x) = max_{u in U} e'J u = sum_i max(g_i hi_i, g_i lo_i).   (7')
+
+A boundary state violates (7) when (7') is > 0. (The critical points are treated as material
+points for one instant, as the filter does: the slide of the witness points along the capsules,
+which changes d-ddot and d-dddot of the true minimum distance, is not modelled, here or in
+jssa.safety.)
+
+Sampling the boundary (`sample_boundary_states`)
+-------------------------------------------------
+1. A lambda-independent "kinematic" draw, in fixed-size batches from the generator (so that two
+   calls with the same seed draw the same states whatever lambdas they place them for):
+   q uniform in the joint range; theta-dot_i uniform in +-speed_fraction v_max_i; theta-ddot_i
+   uniform in +-acc_fraction a_max_i; a robot capsule uniformly among `capsules`; a seed point
+   uniform on its axis plus an offset uniform in direction and in length up to `offset_radius`.
+   M is the closest point of the capsule axis to that seed point and e points from the seed
+   point to M. Every point on the ray H = M - rho e (rho > 0) has M as its closest axis point,
+   so moving H along it keeps the critical robot point fixed. A human capsule radius uniformly
+   among the six of HumanShape; the human velocity uniform in direction and in speed on
+   [0, human_speed_max] (m/s), zero acceleration (model (4)).
+   Rejected here: states from which some joint cannot brake before its position limit or within
+   its speed limit whatever the jerk (outside the set the braking box keeps invariant, so never
+   reached under the filter), and (if `min_gain` > 0) states whose G(x) < min_gain.
+2. Placement on phi = 0. Along the ray, d-dot = e'dv is constant and d-ddot = s2 / rho + e'da with
+   s2 = |dv|^2 - d-dot^2, so rho phi(rho) = 0 is the cubic
+
+       -rho^3 + 2 r rho^2 + (d_min^2 - r^2 - lambda1 d-dot - lambda2 e'da) rho - lambda2 s2 = 0,
+
+   solved with numpy.roots and polished by Newton steps on phi. A root is kept if
+   d = rho - r lies in [d_min, d_max] (the part of phi = 0 inside X_S: the states the invariance
+   theorem can reach; d_max bounds "near the arm"); of two such roots one is taken at random.
+   Rejected: no root in range, H below the floor (z < 0), or another robot capsule closer to H
+   than the chosen one (then the pair would not be critical).
+
+The sufficient condition (`sufficient_condition`)
+-------------------------------------------------
+On phi = 0, lambda2 d-ddot = lambda1 w - Delta with w = -d-dot (the closing speed) and
+Delta = d^2 - d_min^2 >= 0. Substituting d-ddot in (7') removes the 1 / rho^2 blow-up of
+3 d-dot d-ddot / rho:
+
+    min_u phi-dot = 2 d w - (lambda1^2 / lambda2) w + (lambda1 / lambda2) Delta + 3 w (Delta - lambda1 w) / rho
+                    - lambda2 [e' drift + 3 dv'da / rho] - lambda2 G.
+
+Since d-ddot = s2 / rho + e'a_M >= e'a_M, Delta <= lambda1 w - lambda2 e'a_M; the first three terms
+are therefore <= 2 d w + lambda1 (-e'a_M). The fourth is <= 0 when w <= 0 and
+<= 3 w Delta / rho <= 3 w (d_max^2 - d_min^2) / (d_max + r) when w > 0 (Delta / rho increases
+with d). Hence, for lambda1, lambda2 >= 0, every boundary state with d in [d_min, d_max] has
+
+    min_u phi-dot <= W (2 d_max + 3 (d_max^2 - d_min^2) / (d_max + r_min)) + lambda1 A
+                     + lambda2 (D + 3 V A / rho_min - g_min),
+
+with, over the workspace: W the largest closing speed max(0, -d-dot), V the largest relative
+speed |v_M - v_H|, A the largest robot-point acceleration |a_M|, D the largest |e' drift|, g_min the
+smallest worst-case gain G(x), r_min the smallest radius sum and rho_min = r_min + d_min. So (7)
+holds on the workspace if
+
+    lambda2 (g_min - D - 3 V A / rho_min)  >=  W (2 d_max + 3 (d_max^2 - d_min^2) / (d_max + r_min)) + lambda1 A,   (SC)
+
+and, since the roots of 1 + lambda1 s + lambda2 s^2 must be real, lambda2 <= lambda1^2 / 4: (SC)
+can be met at all iff g_min > D + 3 V A / rho_min, and then by every pair on or near the
+critically damped line lambda2 = lambda1^2 / 4 with lambda1 large enough (`smallest_pair`).
+`sufficient_condition` also evaluates the same bound state by state (`holds_pointwise`: the
+per-state maximum of a_x + lambda1 b_x + lambda2 c_x, each term the per-state version of the one
+above), which is tighter and implied by (SC).
+
+The constants are the extremes over the sampled workspace (the kinematic draws of the same seed
+and workspace), not analytic bounds over the continuum: (SC) then implies that no sampled
+boundary state of that workspace violates (7), for any lambdas (the test checks it), and on the
+continuum it holds under the stated assumption that the sample attains the extremes (g_min is
+the one that matters; it falls to 0 at a singular direction, hence `min_gain`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+
+from .dynamics import TAU
+from .human import HUMAN_CAPSULE_NAMES, HumanShape
+from .robot import RobotModel
+from .safety import IndexParams, _within_joint_limits, admissible_jerk, check_lambdas, distance_derivatives, safety_index
+
+BATCH = 256
+"""Kinematic states drawn per batch (fixed, so the draws depend only on the seed)."""
+
+PHI_TOL = 1e-9
+"""|phi| (m^2) a placed boundary state must meet after the Newton polish."""
+
+
+# ---- the sampled workspace -----------------------------------------------------------------------
+@dataclass(frozen=True)
+class Workspace:
+    """What `sample_boundary_states` draws from (see the module docstring, "Sampling").
+
+    capsules: robot capsule ids to put the critical point on; None = every capsule whose points
+        can move (this arm's base capsule lies on the J1 axis, J = 0 there, so (7) fails on it for
+        every approaching human whatever the lambdas; pass (1, 2, 3, 4, 5) to include it).
+    speed_fraction, acc_fraction: |theta-dot_i| <= speed_fraction v_max_i and
+        |theta-ddot_i| <= acc_fraction a_max_i, uniform.
+    human_speed_max: bound of the human point speed (m/s), 1.6 = ISO 13855 walking speed.
+    d_max: largest surface distance of a boundary state (m); d_min comes from the IndexParams.
+    offset_radius: length bound of the seed offset around the capsule axis (m).
+    min_gain: reject kinematic states whose worst-case jerk gain G(x) is below this (m/s^3).
+    tau: sample time of the next-acceleration box of U (s).
+    require_critical: reject a placement where another robot capsule is closer to H.
+    """
+
+    capsules: tuple[int, ...] | None = None
+    speed_fraction: float = 1.0
+    acc_fraction: float = 1.0
+    human_speed_max: float = 1.6
+    d_max: float = 1.5
+    offset_radius: float = 0.5
+    min_gain: float = 0.0
+    tau: float = TAU
+    require_critical: bool = True
+
+    def capsule_indices(self, robot: RobotModel) -> np.ndarray:
+        if self.capsules is None:
+            return np.array(mobile_capsules(robot), dtype=int)
+        ids = [c.id for c in robot.capsules]
+        out = []
+        for cid in self.capsules:
+            if cid not in ids:
+                raise ValueError(f"no robot capsule with id {cid} (ids: {ids})")
+            out.append(ids.index(cid))
+        return np.array(out, dtype=int)
+
+
+def mobile_capsules(robot: RobotModel, probes: int = 8) -> list[int]:
+    """Indices of the robot capsules with a point that moves (a non-zero Jacobian) at some probe
+    configuration. On this arm: all but the base, whose axis is the J1 axis."""
+    rng = np.random.default_rng(0)
+    out = []
+    z = np.zeros(robot.nq)
+    for i, (j, (a, b)) in enumerate(zip(robot.capsule_joint, robot.capsule_in_joint)):
+        moving = False
+        for _ in range(probes):
+            q = rng.uniform(robot.limits.lower, robot.limits.upper)
+            for s in (0.0, 0.5, 1.0):
+                # a point a little off the axis moves if the link moves at all; the axis itself
+                # is what the critical point lies on
+                pk = robot.point_kinematics(q, z, z, j, a + s * (b - a))
+                if np.max(np.abs(pk.J)) > 1e-9:
+                    moving = True
+        if moving:
+            out.append(i)
+    return out
+
+
+# ---- the kinematic draws (lambda-independent) ------------------------------------------------------
+@dataclass
+class KinematicStates:
+    """Lambda-independent part of a batch of boundary candidates (arrays over the samples)."""
+
+    q: np.ndarray            # (n, 6) rad
+    dq: np.ndarray           # (n, 6) rad/s
+    ddq: np.ndarray          # (n, 6) rad/s^2
+    capsule: np.ndarray      # (n,) index into robot.capsules
+    agent: np.ndarray        # (n,) index into the human capsules (radius)
+    p_M: np.ndarray          # (n, 3) m, critical robot point on the capsule axis
+    point_in_joint: np.ndarray  # (n, 3)
+    e: np.ndarray            # (n, 3) unit normal from H to M
+    v_M: np.ndarray          # (n, 3)
+    a_M: np.ndarray          # (n, 3)
+    J: np.ndarray            # (n, 3, 6)
+    drift: np.ndarray        # (n, 3)
+    v_H: np.ndarray          # (n, 3)
+    radius_sum: np.ndarray   # (n,)
+    lo: np.ndarray           # (n, 6) U
+    hi: np.ndarray           # (n, 6)
+    gain: np.ndarray         # (n,) G = max_{u in U} e'J u (m/s^3)
+    root_pick: np.ndarray    # (n,) uniform, picks one of two roots
+    ok: np.ndarray           # (n,) bool, passed the lambda-independent checks
+    reason: np.ndarray       # (n,) str, why not ('' if ok)
+
+    def __len__(self) -> int:
+        return len(self.capsule)
+
+    def take(self, idx) -> "KinematicStates":
+        return KinematicStates(**{k: v[idx] for k, v in self.__dict__.items()})
+
+    @staticmethod
+    def concat(parts: list["KinematicStates"]) -> "KinematicStates":
+        keys = parts[0].__dict__.keys()
+        return KinematicStates(**{k: np.concatenate([p.__dict__[k] for p in parts]) for k in keys})
+
+
+def _unit_vectors(rng: np.random.Generator, n: int) -> np.ndarray:
+    v = rng.normal(size=(n, 3))
+    nrm = np.linalg.norm(v, axis=1, keepdims=True)
+    nrm[nrm < 1e-12] = 1.0
+    return v / nrm
+
+
+def _closest_on_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    L2 = float(ab @ ab)
+    s = 0.0 if L2 < 1e-24 else float(np.clip((p - a) @ ab / L2, 0.0, 1.0))
+    return a + s * ab
+
+
+def draw_kinematic_states(robot: RobotModel, n: int, rng: np.random.Generator, ws: Workspace) -> KinematicStates:
+    """n lambda-independent candidates (step 1 of the module docstring). The generator is consumed
+    by a fixed number of draws per call, independent of what is rejected."""
+    lim = robot.limits
+    nq = robot.nq
+    caps = ws.capsule_indices(robot)
+    radii = HumanShape().radii
+    # every random number first, in a fixed order
+    q = rng.uniform(lim.lower, lim.upper, size=(n, nq))
+    dq = rng.uniform(-1.0, 1.0, size=(n, nq)) * ws.speed_fraction * lim.velocity
+    ddq = rng.uniform(-1.0, 1.0, size=(n, nq)) * ws.acc_fraction * lim.acceleration
+    capsule = caps[rng.integers(0, len(caps), size=n)]
+    s_axis = rng.uniform(0.0, 1.0, size=n)
+    offset = _unit_vectors(rng, n) * rng.uniform(0.0, ws.offset_radius, size=(n, 1))
+    agent = rng.integers(0, len(radii), size=n)
+    v_H = _unit_vectors(rng, n) * rng.uniform(0.0, ws.human_speed_max, size=(n, 1))
+    root_pick = rng.uniform(0.0, 1.0, size=n)
+
+    p_M = np.zeros((n, 3))
+    pij = np.zeros((n, 3))
+    e = np.zeros((n, 3))
+    v_M = np.zeros((n, 3))
+    a_M = np.zeros((n, 3))
+    J = np.zeros((n, 3, nq))
+    drift = np.zeros((n, 3))
+    lo = np.zeros((n, nq))
+    hi = np.zeros((n, nq))
+    gain = np.zeros(n)
+    radius_sum = np.zeros(n)
+    ok = np.ones(n, dtype=bool)
+    reason = np.full(n, "", dtype=object)
+    for k in range(n):
+        ci = int(capsule[k])
+        cap = robot.capsules[ci]
+        radius_sum[k] = cap.radius + radii[agent[k]]
+        lo_k, hi_k = admissible_jerk(ddq[k], lim, ws.tau, q[k], dq[k])
+        lo[k], hi[k] = lo_k, hi_k
+        if not (_within_joint_limits(q[k], dq[k], ddq[k], lo_k, lim, ws.tau, 0.0).all()
+                and _within_joint_limits(q[k], dq[k], ddq[k], hi_k, lim, ws.tau, 0.0).all()):
+            ok[k], reason[k] = False, "joint limits: cannot brake"
+            continue
+        robot.forward(q[k])
+        joint = robot.capsule_joint[ci]
+        Mj = robot.data.oMi[joint]
+        a_w, b_w = Mj.act(robot.capsule_in_joint[ci][0]), Mj.act(robot.capsule_in_joint[ci][1])
+        seed = a_w + s_axis[k] * (b_w - a_w) + offset[k]
+        M = _closest_on_segment(seed, a_w, b_w)
+        n_vec = M - seed
+        nrm = float(np.linalg.norm(n_vec))
+        if nrm < 1e-9:
+            ok[k], reason[k] = False, "degenerate direction"
+            continue
+        e[k] = n_vec / nrm
+        p_M[k] = M
+        pij[k] = Mj.actInv(M)
+        pk = robot.point_kinematics(q[k], dq[k], ddq[k], joint, pij[k])
+        v_M[k], a_M[k], J[k], drift[k] = pk.v, pk.a, pk.J, pk.drift
+        g = J[k].T @ e[k]
+        gain[k] = float(np.sum(np.maximum(g * hi_k, g * lo_k)))
+        if gain[k] < ws.min_gain:
+            ok[k], reason[k] = False, "gain below min_gain"
+    return KinematicStates(q, dq, ddq, capsule, agent, p_M, pij, e, v_M, a_M, J, drift, v_H, radius_sum,
+                           lo, hi, gain, root_pick, ok, reason)
+
+
+class KinematicPool:
+    """The kinematic draws of one seed and workspace, drawn lazily batch by batch and cached,
+    so several lambda pairs (a grid) are placed on the very same states."""
+
+    def __init__(self, robot: RobotModel, rng: np.random.Generator, ws: Workspace, batch: int = BATCH):
+        self.robot, self.rng, self.ws, self.batch_size = robot, rng, ws, batch
+        self.batches: list[KinematicStates] = []
+
+    def batch(self, i: int) -> KinematicStates:
+        while len(self.batches) <= i:
+            self.batches.append(draw_kinematic_states(self.robot, self.batch_size, self.rng, self.ws))
+        return self.batches[i]
+
+    def states(self, n_batches: int) -> KinematicStates:
+        return KinematicStates.concat([self.batch(i) for i in range(n_batches)])
+
+
+# ---- placement on phi = 0 --------------------------------------------------------------------------
+@dataclass
+class BoundaryStates:
+    """Boundary states (phi = 0) and what `phi_dot_min` needs; arrays over the samples."""
+
+    kin: KinematicStates
+    p_H: np.ndarray          # (n, 3) human point (on a capsule axis)
+    rho: np.ndarray          # (n,) centre-line distance
+    d: np.ndarray            # (n,) surface distance
+    d_dot: np.ndarray
+    d_ddot: np.ndarray
+    phi: np.ndarray          # (n,) the index (6) at the state: |phi| < PHI_TOL
+    params: IndexParams
+    draws: int = 0           # kinematic states drawn to get these
+    rejected: dict = field(default_factory=dict)  # reason -> count
+
+    def __len__(self) -> int:
+        return len(self.d)
+
+    @property
+    def delta(self) -> np.ndarray:
+        """(n, 9) relative state [M - H, v_M - v_H, a_M]."""
+        k = self.kin
+        return np.concatenate([k.p_M - self.p_H, k.v_M - k.v_H, k.a_M], axis=1)
+
+
+def _phi_along_ray(rho, r, w_dot, s2, e_da, p: IndexParams):
+    """phi and d phi / d rho on the ray, d-dot = w_dot fixed, d-ddot = s2 / rho + e_da."""
+    d = rho - r
+    phi = p.d_min ** 2 - d * d - p.lambda1 * w_dot - p.lambda2 * (s2 / rho + e_da)
+    dphi = -2.0 * d + p.lambda2 * s2 / (rho * rho)
+    return phi, dphi
+
+
+def place_on_boundary(kin: KinematicStates, params: IndexParams, ws: Workspace, robot: RobotModel):
+    """Step 2 of the module docstring for every candidate. Returns (mask, p_H, rho, reasons)."""
+    n = len(kin)
+    l1, l2, dmin = params.lambda1, params.lambda2, params.d_min
+    mask = kin.ok.copy()
+    reasons = kin.reason.copy()
+    p_H = np.zeros((n, 3))
+    rho_out = np.zeros(n)
+    segs_cache = None
+    for k in range(n):
+        if not mask[k]:
+            continue
+        r = float(kin.radius_sum[k])
+        e = kin.e[k]
+        dv = kin.v_M[k] - kin.v_H[k]
+        w_dot = float(e @ dv)
+        s2 = max(float(dv @ dv) - w_dot * w_dot, 0.0)
+        e_da = float(e @ kin.a_M[k])
+        coeffs = [-1.0, 2.0 * r, dmin * dmin - r * r - l1 * w_dot - l2 * e_da, -l2 * s2]
+        roots = np.roots(coeffs)
+        lo_rho, hi_rho = r + dmin, r + ws.d_max
+        cands = []
+        for z in roots:
+            if abs(z.imag) > 1e-7 * max(1.0, abs(z.real)):
+                continue
+            rho = float(z.real)
+            if rho <= 0.0:
+                continue
+            for _ in range(4):  # Newton polish on phi itself
+                phi, dphi = _phi_along_ray(rho, r, w_dot, s2, e_da, params)
+                if dphi == 0.0:
+                    break
+                rho -= phi / dphi
+            phi, _ = _phi_along_ray(rho, r, w_dot, s2, e_da, params)
+            if lo_rho - 1e-12 <= rho <= hi_rho + 1e-12 and abs(phi) < PHI_TOL:
+                if all(abs(rho - c) > 1e-9 for c in cands):
+                    cands.append(min(max(rho, lo_rho), hi_rho))
+        if not cands:
+            mask[k], reasons[k] = False, "no boundary point with d in [d_min, d_max]"
+            continue
+        cands.sort()
+        rho = cands[min(int(kin.root_pick[k] * len(cands)), len(cands) - 1)]
+        H = kin.p_M[k] - rho * e
+        if H[2] < 0.0:
+            mask[k], reasons[k] = False, "human point below the floor"
+            continue
+        if ws.require_critical:
+            segs_cache = robot.capsule_segments(kin.q[k])
+            ci = int(kin.capsule[k])
+            own = rho - robot.capsules[ci].radius
+            for cj, cap in enumerate(robot.capsules):
+                if cj == ci:
+                    continue
+                c = _closest_on_segment(H, segs_cache[cj, 0], segs_cache[cj, 1])
+                if float(np.linalg.norm(H - c)) - cap.radius < own - 1e-9:
+                    mask[k], reasons[k] = False, "another robot capsule is closer"
+                    break
+            if not mask[k]:
+                continue
+        p_H[k] = H
+        rho_out[k] = rho
+    return mask, p_H, rho_out, reasons
+
+
+def sample_boundary_states(
+    robot: RobotModel, params: IndexParams, n: int, rng: np.random.Generator, human_speed_max: float = 1.6,
+    *, workspace: Workspace | None = None, pool: KinematicPool | None = None, max_draws: int | None = None,
+    **workspace_fields,
+) -> BoundaryStates:
+    """n random states on phi = 0 (module docstring, "Sampling the boundary").
+
+    The workspace is `workspace` (default Workspace()) with `human_speed_max` and any other
+    Workspace field given as a keyword (speed_fraction=..., capsules=..., d_max=...). Kinematic
+    states are drawn from `rng` in batches of BATCH until n have been placed (or `max_draws`,
+    default 200 n, is reached: then fewer are returned). `pool` reuses the draws of another call
+    (same seed and workspace): what `feasibility_grid` does. `rejected` counts every reason.
+    """
+    check_lambdas(params.lambda1, params.lambda2)
+    ws = workspace if workspace is not None else Workspace()
+    ws = replace(ws, human_speed_max=human_speed_max, **workspace_fields)
+    if pool is None:
+        pool = KinematicPool(robot, rng, ws)
+    elif pool.ws != ws:
+        raise ValueError("the pool was drawn for another workspace")
+    max_draws = 200 * max(n, 1) if max_draws is None else max_draws
+    parts, got, i, rejected = [], 0, 0, {}
+    while got < n and i * pool.batch_size < max_draws:
+        kin = pool.batch(i)
+        i += 1
+        mask, p_H, rho, reasons = place_on_boundary(kin, params, ws, robot)
+        for rsn in reasons[~mask]:
+            rejected[rsn] = rejected.get(rsn, 0) + 1
+        idx = np.flatnonzero(mask)[: n - got]
+        parts.append((kin.take(idx), p_H[idx], rho[idx]))
+        got += len(idx)
+    kin = KinematicStates.concat([p[0] for p in parts])
+    p_H = np.concatenate([p[1] for p in parts])
+    rho = np.concatenate([p[2] for p in parts])
+    m = len(rho)
+    d, d_dot, d_ddot, phi = (np.zeros(m) for _ in range(4))
+    for k in range(m):
+        delta = np.r_[kin.p_M[k] - p_H[k], kin.v_M[k] - kin.v_H[k], kin.a_M[k]]
+        d[k], d_dot[k], d_ddot[k] = distance_derivatives(delta, float(kin.radius_sum[k]))
+        phi[k] = safety_index(d[k], d_dot[k], d_ddot[k], params)
+    return BoundaryStates(kin, p_H, rho, d, d_dot, d_ddot, phi, params, i * pool.batch_size, rejected)
+
+
+# ---- the inner LP of (7) ---------------------------------------------------------------------------
+def phi_dot(bs: BoundaryStates, u: np.ndarray) -> np.ndarray:
+    """phi-dot at each boundary state for joint jerks u (n, 6): c0 - lambda2 g'u (see (7'))."""
+    c0, g = phi_dot_terms(bs)
+    return c0 - bs.params.lambda2 * np.einsum("ij,ij->i", g, u)
+
+
+def phi_dot_terms(bs: BoundaryStates) -> tuple[np.ndarray, np.ndarray]:
+    """(c0 (n,), g (n, 6)) of phi-dot = c0 - lambda2 g'u, from the derivation in the module docstring."""
+    k, p = bs.kin, bs.params
+    e = (k.p_M - bs.p_H) / bs.rho[:, None]
+    dv = k.v_M - k.v_H
+    da = k.a_M
+    d3_free = np.einsum("ij,ij->i", e, k.drift) + 3.0 * (np.einsum("ij,ij->i", dv, da) - bs.d_dot * bs.d_ddot) / bs.rho
+    c0 = -2.0 * bs.d * bs.d_dot - p.lambda1 * bs.d_ddot - p.lambda2 * d3_free
+    g = np.einsum("nij,ni->nj", k.J, e)
+    return c0, g
+
+
+def phi_dot_min(bs: BoundaryStates) -> tuple[np.ndarray, np.ndarray]:
+    """min over u in U of phi-dot (7') at each boundary state, exactly (the box LP's vertex).
+    Returns (value (n,), the minimising vertex u* (n, 6))."""
+    c0, g = phi_dot_terms(bs)
+    u_star = np.where(g > 0, bs.kin.hi, bs.kin.lo)
+    return c0 - bs.params.lambda2 * np.einsum("ij,ij->i", g, u_star), u_star
+
+
+# ---- where a state sits ----------------------------------------------------------------------------
+def _arm_lengths(robot: RobotModel) -> float:
+    """Longest shoulder (J2) to wrist-centre (J5) distance: the outer edge of the wrist-centre
+    workspace (upper arm plus forearm; both lengths are constant on this arm)."""
+    robot.forward(robot.home)
+    o = robot.data.oMi
+    return float(np.linalg.norm(o[3].translation - o[2].translation) + np.linalg.norm(o[5].translation - o[3].translation))
+
+
+def locate(robot: RobotModel, bs: BoundaryStates, idx) -> list[dict]:
+    """Where the given boundary states sit: configuration, singular values, gains, reach."""
+    r_max = _arm_lengths(robot)
+    val, _ = phi_dot_min(bs)
+    c0, g = phi_dot_terms(bs)
+    out = []
+    z = np.zeros(robot.nq)
+    for k in np.atleast_1d(idx):
+        k = int(k)
+        kin = bs.kin
+        q = kin.q[k]
+        robot.forward(q)
+        o = robot.data.oMi
+        wc = o[5].translation
+        stretch = float(np.linalg.norm(wc - o[2].translation))
+        tool = robot.point_kinematics(q, z, z, robot.model.frames[robot.tool_frame_id].parentJoint,
+                                      robot.model.frames[robot.tool_frame_id].placement.translation)
+        sv_tool = np.linalg.svd(tool.J, compute_uv=False)
+        sv_point = np.linalg.svd(kin.J[k], compute_uv=False)
+        ci = int(kin.capsule[k])
+        out.append({
+            "phi_dot_min": float(val[k]),
+            "capsule_id": robot.capsules[ci].id,
+            "capsule": robot.capsules[ci].name,
+            "human_capsule": HUMAN_CAPSULE_NAMES[int(kin.agent[k])],
+            "q_deg": [round(float(x), 1) for x in np.degrees(q)],
+            "dq_frac": [round(float(x), 2) for x in kin.dq[k] / robot.limits.velocity],
+            "d": float(bs.d[k]), "d_dot": float(bs.d_dot[k]), "d_ddot": float(bs.d_ddot[k]),
+            "human_speed": float(np.linalg.norm(kin.v_H[k])),
+            "robot_point_speed": float(np.linalg.norm(kin.v_M[k])),
+            "drift_norm": float(np.linalg.norm(kin.drift[k])),
+            "gain": float(kin.gain[k]),                         # max_{u in U} e'J u, m/s^3
+            "directional_gain": float(np.linalg.norm(g[k])),    # |J'e|, m/rad
+            "sigma_min_point": float(sv_point[-1]),             # 3rd singular value of J at M, m/rad
+            "sigma_min_tool": float(sv_tool[-1]),               # of the tool-tip position Jacobian
+            "reach_j1": float(np.hypot(wc[0], wc[1])),          # wrist centre from the J1 axis, m
+            "edge_distance": float(r_max - stretch),            # wrist centre to the outer edge, m
+            "sin_q5": float(abs(np.sin(q[4]))),                 # wrist singularity at 0
+            "uncontrolled": float(c0[k]),
+        })
+    return out
+
+
+def _wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    den = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / den
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+def _clusters(info: list[dict], viol: np.ndarray) -> dict:
+    """Violation share in the lowest and highest decile of each indicator against the overall share."""
+    out = {}
+    overall = float(viol.mean()) if len(viol) else 0.0
+    for key in ("sigma_min_tool", "sigma_min_point", "directional_gain", "gain", "edge_distance", "reach_j1",
+                "sin_q5", "robot_point_speed", "drift_norm", "human_speed", "d"):
+        x = np.array([i[key] for i in info])
+        if len(x) < 20:
+            continue
+        lo_t, hi_t = np.quantile(x, [0.1, 0.9])
+        low, high = viol[x <= lo_t], viol[x >= hi_t]
+        out[key] = {"overall": overall,
+                    "lowest_decile": float(low.mean()) if len(low) else float("nan"),
+                    "highest_decile": float(high.mean()) if len(high) else float("nan"),
+                    "median_violating": float(np.median(x[viol])) if viol.any() else float("nan"),
+                    "median_all": float(np.median(x))}
+    return out
+
+
+def _summary(clusters: dict, share: float, n_viol: int, per_capsule: dict) -> str:
+    if n_viol == 0:
+        return "no sampled boundary state violates (7)"
+    parts = [f"{n_viol} violations ({100 * share:.2f} %)"]
+
+    def rr(key, end):
+        c = clusters.get(key)
+        if not c or c["overall"] == 0:
+            return float("nan")
+        return c[end] / c["overall"]
+
+    sing = max(rr("sigma_min_tool", "lowest_decile"), rr("sigma_min_point", "lowest_decile"))
+    edge = rr("edge_distance", "lowest_decile")
+    gain = rr("gain", "lowest_decile")
+    speed = max(rr("robot_point_speed", "highest_decile"), rr("drift_norm", "highest_decile"))
+    parts.append(("cluster near singularities" if sing >= 2 else "do not cluster near singularities")
+                 + f" (lowest decile of sigma_min: {sing:.1f}x the overall share)")
+    parts.append(("cluster at the workspace edge" if edge >= 2 else "do not cluster at the workspace edge")
+                 + f" (lowest decile of edge distance: {edge:.1f}x)")
+    parts.append(f"lowest decile of the worst-case gain G: {gain:.1f}x; highest decile of the point speed / "
+                 f"jerk drift: {speed:.1f}x")
+    worst = max(per_capsule.items(), key=lambda kv: kv[1]["share"])
+    parts.append(f"worst capsule {worst[0]} ({100 * worst[1]['share']:.1f} % of its samples)")
+    return "; ".join(parts)
+
+
+def _evaluate(robot: RobotModel, bs: BoundaryStates, n_worst: int) -> dict:
+    val, _ = phi_dot_min(bs)
+    viol = val > 0.0
+    n = len(val)
+    share = float(viol.mean()) if n else float("nan")
+    info = locate(robot, bs, np.arange(n))
+    per_capsule = {}
+    for ci in sorted(set(int(c) for c in bs.kin.capsule)):
+        m = bs.kin.capsule == ci
+        per_capsule[robot.capsules[ci].name] = {"samples": int(m.sum()), "violations": int(viol[m].sum()),
+                                                "share": float(viol[m].mean())}
+    order = np.argsort(-val)
+    worst = [info[k] for k in order[:n_worst] if val[k] > 0]
+    clusters = _clusters(info, viol)
+    return {
+        "lambda1": bs.params.lambda1, "lambda2": bs.params.lambda2, "d_min": bs.params.d_min,
+        "samples": n, "draws": bs.draws, "rejected": dict(bs.rejected),
+        "violations": int(viol.sum()), "share": share, "share_ci95": _wilson(int(viol.sum()), n),
+        "max_phi_dot_min": float(val.max()) if n else float("nan"),
+        "max_abs_phi": float(np.max(np.abs(bs.phi))) if n else 0.0,
+        "worst": worst, "per_capsule": per_capsule, "clusters": clusters,
+        "summary": _summary(clusters, share, int(viol.sum()), per_capsule),
+    }
+
+
+def verify_index(robot: RobotModel, params: IndexParams, samples: int = 2000, seed: int = 0,
+                 workspace: Workspace | None = None, n_worst: int = 10) -> dict:
+    """Condition (7) by sampling: `samples` boundary states of `workspace` (default Workspace())
+    drawn from numpy's default_rng(seed); the share where no admissible jerk gives phi-dot <= 0
+    (with a 95 % Wilson interval), the n_worst worst states and where they sit (`locate`), the
+    share per robot capsule, the violation share in the lowest / highest decile of each location
+    indicator (`clusters`) and a one-line `summary`. JSON-serialisable."""
+    ws = workspace if workspace is not None else Workspace()
+    bs = sample_boundary_states(robot, params, samples, np.random.default_rng(seed), ws.human_speed_max, workspace=ws)
+    out = _evaluate(robot, bs, n_worst)
+    out["seed"] = seed
+    out["workspace"] = asdict(ws)
+    return out
+
+
+def feasibility_grid(robot: RobotModel, lambda1s, lambda2s, samples: int = 500, seed: int = 0,
+                     workspace: Workspace | None = None, d_min: float = 0.05) -> np.ndarray:
+    """Violation share of (7) for each pair: out[i, j] for (lambda1s[i], lambda2s[j]). Every pair
+    is placed on the same kinematic draws (one seed). Pairs the theory forbids (complex roots,
+    lambda2 > lambda1^2 / 4) are NaN."""
+    ws = workspace if workspace is not None else Workspace()
+    pool = KinematicPool(robot, np.random.default_rng(seed), ws)
+    out = np.full((len(lambda1s), len(lambda2s)), np.nan)
+    for i, l1 in enumerate(lambda1s):
+        for j, l2 in enumerate(lambda2s):
+            try:
+                p = IndexParams(d_min=d_min, lambda1=float(l1), lambda2=float(l2))
+            except ValueError:
+                continue
+            bs = sample_boundary_states(robot, p, samples, pool.rng, ws.human_speed_max, workspace=ws, pool=pool)
+            val, _ = phi_dot_min(bs)
+            out[i, j] = float((val > 0).mean()) if len(val) else np.nan
+    return out
+
+
+# ---- the sufficient condition ------------------------------------------------------------------------
+def _pointwise_terms(kin: KinematicStates, d_min: float, d_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per kinematic state x: a_x, b_x, c_x with min_u phi-dot <= a_x + lambda1 b_x + lambda2 c_x at
+    every placement of x on phi = 0 with d in [d_min, d_max] (module docstring, the derivation of (SC))."""
+    r = kin.radius_sum
+    dv = kin.v_M - kin.v_H
+    w = -np.einsum("ij,ij->i", kin.e, dv)               # closing speed
+    e_da = np.einsum("ij,ij->i", kin.e, kin.a_M)
+    dvda = np.einsum("ij,ij->i", dv, kin.a_M)
+    wp = np.maximum(w, 0.0)
+    a = wp * (2.0 * d_max + 3.0 * (d_max ** 2 - d_min ** 2) / (d_max + r))
+    b = -e_da
+    # -3 dv'da / rho over rho in [r + d_min, r + d_max]: the larger end value
+    t1 = -3.0 * dvda / (r + d_min)
+    t2 = -3.0 * dvda / (r + d_max)
+    c = -np.einsum("ij,ij->i", kin.e, kin.drift) + np.maximum(t1, t2) - kin.gain
+    return a, b, c
+
+
+def sufficient_condition(robot: RobotModel, params: IndexParams, draws: int = 4096, seed: int = 0,
+                         workspace: Workspace | None = None) -> tuple[bool, float, dict]:
+    """The sufficient condition (SC) of the module docstring for params' lambdas on a workspace.
+
+    The constants W, V, A, D, g_min, r_min are the extremes over the first `draws` kinematic
+    states (rounded up to whole batches) of default_rng(seed) on `workspace` that pass its
+    lambda-independent checks: the same draws `verify_index(..., seed)` places, so whenever
+    `holds` every boundary state it samples with at most that many draws satisfies (7).
+
+    Returns (holds, margin, details); margin (m^2/s^2, the units of phi-dot) is
+    lambda2 (g_min - D - 3 V A / rho_min) - W (2 d_max + 3 (d_max^2 - d_min^2) / (d_max + r_min)) - lambda1 A,
+    >= 0 iff (SC) holds. details has the constants, `lambda2_required` for this lambda1,
+    `holds_pointwise` / `margin_pointwise` (the tighter state-by-state bound) and `smallest_pair`:
+    the pair on lambda2 = lambda1^2 / 4 with the smallest lambda1 that meets (SC) (None if
+    g_min <= D + 3 V A / rho_min: then (SC) holds for no pair on this workspace).
+    """
+    ws = workspace if workspace is not None else Workspace()
+    pool = KinematicPool(robot, np.random.default_rng(seed), ws)
+    kin = pool.states(max(1, math.ceil(draws / pool.batch_size)))
+    kin = kin.take(np.flatnonzero(kin.ok))
+    l1, l2, dmin, dmax = params.lambda1, params.lambda2, params.d_min, ws.d_max
+    dv = kin.v_M - kin.v_H
+    W = float(np.max(np.maximum(-np.einsum("ij,ij->i", kin.e, dv), 0.0)))
+    V = float(np.max(np.linalg.norm(dv, axis=1)))
+    A = float(np.max(np.linalg.norm(kin.a_M, axis=1)))
+    D = float(np.max(np.abs(np.einsum("ij,ij->i", kin.e, kin.drift))))
+    g_min = float(np.min(kin.gain))
+    r_min = float(np.min(kin.radius_sum))
+    rho_min = r_min + dmin
+    K = D + 3.0 * V * A / rho_min
+    lhs_w = W * (2.0 * dmax + 3.0 * (dmax ** 2 - dmin ** 2) / (dmax + r_min))
+    margin = l2 * (g_min - K) - lhs_w - l1 * A
+    a, b, c = _pointwise_terms(kin, dmin, dmax)
+    margin_pw = -float(np.max(a + l1 * b + l2 * c))
+    lambda2_required = (lhs_w + l1 * A) / (g_min - K) if g_min > K else math.inf
+    smallest = None
+    if g_min > K:
+        # lambda1^2 (g_min - K) / 4 - A lambda1 - lhs_w = 0
+        qa = (g_min - K) / 4.0
+        x = (A + math.sqrt(A * A + 4.0 * qa * lhs_w)) / (2.0 * qa)
+        smallest = (x, x * x / 4.0)
+    details = {
+        "W_closing_speed": W, "V_relative_speed": V, "A_point_acceleration": A, "D_drift": D,
+        "g_min": g_min, "r_min": r_min, "rho_min": rho_min, "K_uncontrolled": K, "d_max": dmax,
+        "lambda2_required": lambda2_required, "smallest_pair": smallest,
+        "holds_pointwise": margin_pw >= 0.0, "margin_pointwise": margin_pw,
+        "states": len(kin), "draws": len(pool.batches) * pool.batch_size, "workspace": asdict(ws),
+    }
+    return margin >= 0.0, float(margin), details
