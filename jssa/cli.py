@@ -5,6 +5,7 @@
     jssa sweep SCENARIO --lambda1 6 7 8 --lambda2 6 7 8 [--json PATH] [--markdown PATH]
     jssa compare SCENARIO --algos jssa ssa none [--png DIR] [--json PATH] [--markdown PATH]
     jssa bench [--steps N] [--tau S] [--json PATH]
+    jssa campaign --episodes N --algos jssa ssa none [--workers K] [--seed S] [--vmax V] [--json PATH]
 """
 
 from __future__ import annotations
@@ -104,6 +105,21 @@ def _bench(args) -> int:
     return 0
 
 
+def _campaign(args) -> int:
+    from .campaign import CampaignConfig, campaign_markdown, run_campaign
+
+    if args.episodes < 1 or not (args.vmax > 0):
+        print("jssa: error: --episodes must be >= 1 and --vmax > 0", file=sys.stderr)
+        return EXIT_USAGE
+    cfg = CampaignConfig(episodes=args.episodes, seed=args.seed, v_max=args.vmax, d_min=args.dmin)
+    result = run_campaign(cfg, args.algos, workers=args.workers, out_dir=args.out)
+    table = campaign_markdown(result)
+    print(table)
+    _write(args.json, json.dumps(result, indent=2) + "\n", "episodes")
+    _write(args.markdown, table, "table")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="jssa", description="Jerk-based safe set algorithm on a FANUC LR Mate 200iD/7L, headless.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -146,6 +162,18 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--tau", type=float, default=0.008, help="sample time in s (0.001: the 1 kHz interface)")
     bn.add_argument("--json", metavar="PATH", default=None)
     bn.set_defaults(func=_bench)
+
+    ca = sub.add_parser("campaign", help="random approach/reach episodes, reproducible from the seed")
+    ca.add_argument("--episodes", type=int, default=50)
+    ca.add_argument("--algos", nargs="+", choices=ALGORITHMS, default=list(ALGORITHMS))
+    ca.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
+    ca.add_argument("--seed", type=int, default=0)
+    ca.add_argument("--vmax", type=float, default=1.0, help="fastest walk in m/s (ISO 13855: 1.6)")
+    ca.add_argument("--dmin", type=float, default=0.05)
+    ca.add_argument("--out", default="recordings/campaign", help="where failing episodes are written as scenarios")
+    ca.add_argument("--json", metavar="PATH", default=None)
+    ca.add_argument("--markdown", metavar="PATH", default=None)
+    ca.set_defaults(func=_campaign)
     return p
 
 

@@ -58,19 +58,23 @@ class IndexParams:
     """Parameters of the safety index (6) and of the switching rule.
 
     d_min (m) safety margin; lambda1 (s), lambda2 (s^2) the index's coefficients; eta (1/s, in
-    units of phi) the rate at which phi must fall while it is positive (see `index_bound`).
+    units of phi) and kappa (1/s) the absolute and relative rates at which phi must fall while it
+    is positive (see `index_bound`).
     """
 
     d_min: float = 0.05
     lambda1: float = 3.0
     lambda2: float = 1.0
     eta: float = 0.5
+    kappa: float = 0.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.d_min) and self.d_min >= 0):
             raise InvalidParameter(f"d_min = {self.d_min!r} must be a finite distance >= 0 (m)")
         if not (math.isfinite(self.eta) and self.eta >= 0):
             raise InvalidParameter(f"eta = {self.eta!r} must be finite and >= 0")
+        if not (math.isfinite(self.kappa) and 0 <= self.kappa <= 100):
+            raise InvalidParameter(f"kappa = {self.kappa!r} must be in [0, 100] (1/s)")
         check_lambdas(self.lambda1, self.lambda2)
 
 
@@ -129,9 +133,14 @@ def index_bound(phi: float, p: IndexParams, tau: float) -> float:
     """The bound b that phi(x_{k+1}) <= b enforces (design note 1).
 
     Inside the safe set (phi_k <= 0) it is the paper's phi(x_{k+1}) <= 0. Outside it, where one
-    bounded-jerk tick cannot reach phi <= 0, the index must fall: b = max(0, phi_k - eta tau).
+    bounded-jerk tick cannot reach phi <= 0, the index must fall, by eta tau and by the fraction
+    kappa tau of itself: b = max(0, min(phi_k - eta tau, (1 - kappa tau) phi_k)). The relative
+    part matters: phi is several units when a hand reaches at 1.5 m/s, and a fixed small fall is
+    met by the geometry alone (d-ddot grows as the hand closes in) while the arm stands still.
     """
-    return max(0.0, phi - p.eta * tau)
+    if phi <= 0.0:
+        return 0.0
+    return max(0.0, min(phi - p.eta * tau, (1.0 - p.kappa * tau) * phi))
 
 
 def predicted_relative_state(
@@ -426,7 +435,7 @@ class SSAFilter(SafetyFilter):
 
     def __init__(self, robot: RobotModel, params: IndexParams, tau: float):
         super().__init__(robot, IndexParams(d_min=params.d_min, lambda1=params.lambda1, lambda2=0.0,
-                                            eta=params.eta), tau)
+                                            eta=params.eta, kappa=params.kappa), tau)
         self.qp = SafeControlQP(robot.nq, robot.limits.acceleration)
         t2 = 0.5 * tau * tau
         self.B_acc = np.zeros((9, 3))

@@ -1,0 +1,206 @@
+"""`jssa campaign`: a randomised safety campaign. Episodes are random but reproducible from the
+seed: a person starts 2-3 m in front of the arm at a random bearing, walks at up to v_max toward a
+random stop point outside a keep-out radius around the pedestal (nobody walks through the robot's
+base), pauses, turns and leaves; in some episodes the right hand reaches toward the arm meanwhile.
+The arm's task is `home` or the pick-and-place loop. Every episode that breaks d_min is written
+as a scenario file that `jssa run` replays (and the demo can play)."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .experiments import Progress
+from .safety import IndexParams
+from .scenario import Scenario, dump_scenario, load_scenario
+
+PICK_PLACE = "pick_place"
+
+
+@dataclass(frozen=True)
+class CampaignConfig:
+    episodes: int = 50
+    seed: int = 0
+    v_max: float = 1.0          # m/s, the fastest walk
+    keep_out: float = 0.55      # m from the pedestal axis: the closest a stop point may be
+    d_min: float = 0.05
+
+
+def episode(index: int, cfg: CampaignConfig) -> Scenario:
+    """Episode `index` of the campaign (a function of the seed and the index only)."""
+    rng = np.random.default_rng([cfg.seed, index])
+    bearing = rng.uniform(-np.pi / 3, np.pi / 3)            # start in front of the arm
+    r0 = rng.uniform(2.0, 3.0)
+    start = np.array([r0 * math.cos(bearing), r0 * math.sin(bearing)])
+    stop_bearing = rng.uniform(-np.pi / 2.5, np.pi / 2.5)
+    r1 = rng.uniform(cfg.keep_out, 1.1)
+    stop = np.array([r1 * math.cos(stop_bearing), r1 * math.sin(stop_bearing)])
+    speed = rng.uniform(0.4, 1.0) * cfg.v_max
+    facing = math.atan2(-stop[1], -stop[0])                 # facing the robot at the stop
+    walk = float(np.linalg.norm(stop - start)) / speed
+    heading_in = math.atan2(*(stop - start)[::-1])
+    pause = rng.uniform(1.0, 2.5)
+    turn = 0.6
+    leave_dir = stop_bearing + rng.uniform(-np.pi / 6, np.pi / 6)  # outward: never across the base
+    away = np.array([2.8 * math.cos(leave_dir), 2.8 * math.sin(leave_dir)])
+    heading_out = math.atan2(*(away - stop)[::-1])
+    leave = float(np.linalg.norm(away - stop)) / speed
+    t1 = walk
+    t2 = t1 + 0.3
+    t3 = t2 + pause
+    t4 = t3 + turn
+    t5 = t4 + leave
+    yaws = np.unwrap([heading_in, heading_in, facing, facing, heading_out, heading_out])
+    path = np.array([
+        [0.0, *start, yaws[0]], [t1, *stop, yaws[1]], [t2, *stop, yaws[2]],
+        [t3, *stop, yaws[3]], [t4, *stop, yaws[4]], [t5, *away, yaws[5]],
+    ])
+    task = "home" if rng.random() < 0.5 else "waypoints"
+    sc = Scenario(name=f"campaign-s{cfg.seed}-e{index}", duration=float(t5 + 1.5), task=task, path=path)
+    if task == "waypoints":
+        pp = load_scenario(PICK_PLACE)
+        sc.waypoints_deg, sc.segment_time, sc.start_deg = pp.waypoints_deg, pp.segment_time, pp.start_deg
+    if rng.random() < 0.5:  # the right hand makes a random reach during the pause
+        from .human import HumanPose, HumanShape, body_rotation, shoulder_world
+
+        shape = HumanShape()
+        rest_local = shape.segments[2, 1]
+
+        def rest_hand(x, y, yaw):
+            return body_rotation(yaw) @ rest_local + np.array([x, y, 0.0])
+
+        # a point within reach in front of the body (toward the arm), reached at a human pace
+        pose = HumanPose(stop[0], stop[1], yaws[2])
+        az, el = rng.uniform(-0.8, 0.5), rng.uniform(-0.6, 0.5)       # body frame: forward, to the right
+        direction = body_rotation(yaws[2]) @ np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+        reach = shoulder_world(pose, shape) + rng.uniform(0.35, shape.reach) * direction
+        rest_stop = rest_hand(stop[0], stop[1], yaws[2])
+        hand_speed = rng.uniform(0.3, 1.0) * cfg.v_max
+        t_reach = min(max(0.3, float(np.linalg.norm(reach - rest_stop)) / hand_speed), 0.45 * pause)
+        rows = [[t, *rest_hand(x, y, yaw)] for t, x, y, yaw in path if t <= t2]
+        rows += [[t2 + t_reach, *reach], [t3 - t_reach, *reach], [t3, *rest_stop]]
+        rows += [[t, *rest_hand(x, y, yaw)] for t, x, y, yaw in path if t > t3]
+        sc.right_hand = np.array(rows)
+    return sc
+
+
+def _run_episode(args) -> dict:
+    index, cfg, algo, out_dir = args
+    from .simulation import run_scenario
+
+    sc = episode(index, cfg)
+    params = IndexParams(d_min=cfg.d_min)
+    t0 = time.perf_counter()
+    res = run_scenario(sc, algo, params)
+    m = res.metrics
+    failed = m["violation_ticks"] > 0
+    why = None
+    if failed:  # what the arm could not do: where and how the first violation happened
+        log = res.log
+        k = int(np.flatnonzero(log.d < cfg.d_min)[0])
+        before = slice(max(0, k - 25), k + 1)
+        why = {"t": float(log.t[k]), "robot_link": int(log.robot_link[k]), "human_link": int(log.agent_id[k]),
+               "closing_speed": float(-log.d_dot[k]), "filter_active_share_before": float(np.mean(log.active[before])),
+               "infeasible_before": int(np.sum(log.infeasible[before]))}
+    path = None
+    if failed and out_dir:
+        sc.safety = {"algorithm": algo, "d_min": cfg.d_min}
+        path = Path(out_dir) / f"{sc.name}-{algo}.toml"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(dump_scenario(sc))
+    return {"episode": index, "algorithm": algo, "task": sc.task, "hand": sc.right_hand is not None,
+            "min_distance": m["min_distance"], "violation": failed, "collision": m["collision_ticks"] > 0,
+            "ticks_at_jerk_bound": m["ticks_at_jerk_bound"], "max_jerk_ratio": m["max_jerk_ratio"],
+            "max_velocity_ratio": m["max_velocity_ratio"], "max_acceleration_ratio": m["max_acceleration_ratio"],
+            "infeasible_ticks": m["infeasible_ticks"], "task_progress": m["task_progress"],
+            "final_joint_error_deg": m["final_joint_error_deg"], "ticks": m["ticks"],
+            "compute_s": time.perf_counter() - t0, "scenario_file": str(path) if path else None, "why": why}
+
+
+def run_campaign(cfg: CampaignConfig, algos=("jssa", "ssa", "none"), workers: int | None = None,
+                 out_dir: Path | str | None = "recordings/campaign", progress: bool | None = None) -> dict:
+    jobs = [(i, cfg, a, str(out_dir) if out_dir else None) for i in range(cfg.episodes) for a in algos]
+    workers = workers or (os.cpu_count() or 1)
+    bar = Progress(len(jobs), "campaign", enabled=progress)
+    rows = []
+    if workers <= 1:
+        for job in jobs:
+            rows.append(_run_episode(job))
+            bar.step()
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            for fut in as_completed([pool.submit(_run_episode, j) for j in jobs]):
+                rows.append(fut.result())
+                bar.step()
+    rows.sort(key=lambda r: (r["algorithm"], r["episode"]))
+    return {"config": cfg.__dict__, "episodes": rows, "summary": summarise(rows, algos)}
+
+
+def summarise(rows: list[dict], algos) -> dict:
+    out = {}
+    none_progress = {r["episode"]: r["task_progress"] for r in rows if r["algorithm"] == "none"}
+    for a in algos:
+        rs = [r for r in rows if r["algorithm"] == a]
+        if not rs:
+            continue
+        d = np.array([r["min_distance"] for r in rs])
+        prog = [r["task_progress"] / none_progress[r["episode"]] for r in rs
+                if r["task"] == "waypoints" and none_progress.get(r["episode"])]
+        out[a] = {
+            "episodes": len(rs),
+            "share_below_d_min": float(np.mean([r["violation"] for r in rs])),
+            "share_colliding": float(np.mean([r["collision"] for r in rs])),
+            "min_distance_p1": float(np.percentile(d, 1)), "min_distance_p5": float(np.percentile(d, 5)),
+            "min_distance_median": float(np.median(d)),
+            "ticks_at_jerk_bound": int(sum(r["ticks_at_jerk_bound"] for r in rs)),
+            "max_jerk_ratio": float(max(r["max_jerk_ratio"] for r in rs)),
+            "max_velocity_ratio": float(max(r["max_velocity_ratio"] for r in rs)),
+            "max_acceleration_ratio": float(max(r["max_acceleration_ratio"] for r in rs)),
+            "infeasible_ticks": int(sum(r["infeasible_ticks"] for r in rs)),
+            "task_progress_vs_none": float(np.mean(prog)) if prog else None,
+            "compute_s_per_episode": float(np.mean([r["compute_s"] for r in rs])),
+            "failing_episodes": [r["episode"] for r in rs if r["violation"]],
+            "failures_at_base_or_upper_arm": sum(1 for r in rs if r["why"] and r["why"]["robot_link"] <= 2),
+            "failures_by_human_link": {str(h): sum(1 for r in rs if r["why"] and r["why"]["human_link"] == h)
+                                       for h in sorted({r["why"]["human_link"] for r in rs if r["why"]})},
+            "failing_files": [r["scenario_file"] for r in rs if r["scenario_file"]],
+        }
+    return out
+
+
+def campaign_markdown(result: dict) -> str:
+    s = result["summary"]
+    algos = list(s)
+    cfg = result["config"]
+    keys = [("share_below_d_min", "episodes with d < d_min", "pct"), ("share_colliding", "episodes with d <= 0", "pct"),
+            ("min_distance_p1", "min distance p1 (m)", "f"), ("min_distance_p5", "min distance p5 (m)", "f"),
+            ("min_distance_median", "min distance median (m)", "f"), ("ticks_at_jerk_bound", "ticks at the jerk bound", "i"),
+            ("max_jerk_ratio", "max jerk ratio", "f"), ("max_velocity_ratio", "max velocity ratio", "f"),
+            ("max_acceleration_ratio", "max acceleration ratio", "f"), ("infeasible_ticks", "infeasible ticks", "i"),
+            ("task_progress_vs_none", "pick-and-place progress vs none", "f"),
+            ("compute_s_per_episode", "compute per episode (s)", "f")]
+    lines = [f"{cfg['episodes']} episodes, seed {cfg['seed']}, v_max {cfg['v_max']:g} m/s, d_min {cfg['d_min']:g} m", "",
+             "| | " + " | ".join(algos) + " |", "|---|" + "---|" * len(algos)]
+    for key, label, kind in keys:
+        vals = []
+        for a in algos:
+            v = s[a][key]
+            vals.append("-" if v is None else f"{100 * v:.1f}%" if kind == "pct" else f"{v:.3f}" if kind == "f" else str(v))
+        lines.append(f"| {label} | " + " | ".join(vals) + " |")
+    names = {1: "head", 2: "core body", 3: "right arm", 4: "left arm", 5: "right leg", 6: "left leg"}
+    for a in algos:
+        if s[a]["failing_episodes"]:
+            n = len(s[a]["failing_episodes"])
+            lines.append(f"\n{a}: {n} failing episodes; in {s[a]['failures_at_base_or_upper_arm']} of them the first "
+                         "violation is at the base or the upper arm (links 1-2, which cannot back away from a person "
+                         "beside the pedestal); human parts involved: " +
+                         ", ".join(f"{names.get(int(h), h)} {c}" for h, c in s[a]["failures_by_human_link"].items()))
+            lines.append(f"\n{a}: failing episodes {s[a]['failing_episodes']} (scenario files: "
+                         f"{', '.join(s[a]['failing_files'][:5])}{' ...' if len(s[a]['failing_files']) > 5 else ''})")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,39 @@
+"""The randomised safety campaign: reproducible episodes, failures written as replayable scenarios."""
+
+import numpy as np
+
+from jssa.campaign import CampaignConfig, episode, run_campaign
+from jssa.scenario import load_scenario
+from jssa.simulation import run_scenario
+
+
+def test_episodes_are_reproducible_from_the_seed():
+    cfg = CampaignConfig(seed=3)
+    a, b = episode(5, cfg), episode(5, cfg)
+    np.testing.assert_array_equal(a.path, b.path)
+    assert a.task == b.task
+    assert not np.array_equal(episode(6, cfg).path, a.path)
+    assert not np.array_equal(episode(5, CampaignConfig(seed=4)).path, a.path)
+
+
+def test_episodes_start_away_in_front_and_never_stop_inside_the_keep_out_radius():
+    cfg = CampaignConfig(seed=1)
+    for i in range(30):
+        p = episode(i, cfg).path
+        r = np.hypot(p[:, 1], p[:, 2])
+        assert 2.0 <= r[0] <= 3.0 and p[0, 1] > 0            # 2-3 m away, in front (+x)
+        assert r.min() >= cfg.keep_out - 1e-9                   # stop points outside the keep-out
+        speed = np.hypot(np.diff(p[:, 1]), np.diff(p[:, 2])) / np.diff(p[:, 0])
+        assert speed.max() <= cfg.v_max + 1e-9
+
+
+def test_a_failing_episode_is_written_as_a_scenario_that_replays_the_failure(tmp_path):
+    cfg = CampaignConfig(episodes=4, seed=0)
+    result = run_campaign(cfg, ["none"], workers=1, out_dir=tmp_path, progress=False)
+    failing = [r for r in result["episodes"] if r["violation"]]
+    assert failing, "an unguarded arm should be touched in some of these episodes"
+    row = failing[0]
+    sc = load_scenario(row["scenario_file"])
+    replay = run_scenario(sc, sc.safety["algorithm"])
+    assert replay.metrics["min_distance"] == row["min_distance"]
+    assert result["summary"]["none"]["share_below_d_min"] == len(failing) / 4
