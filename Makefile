@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/jssa run approach_retreat --record recordings/approach_retreat.rrd
+	$(BIN)/jssa-demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

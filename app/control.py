@@ -1,0 +1,324 @@
+"""The control thread: one `Controller.step` every tau = 8 ms on absolute deadlines.
+
+Each tick reads the latest human pose (the lock-protected snapshot in `HumanInput`), steps the
+controller, measures its own timing, and hands a `TickRecord` on: a reference swap for the scene
+thread (`latest`) and a non-blocking `sink` (the rerun publisher's queue). No I/O happens here:
+no viser, no rerun, no printing, no files.
+
+Deadlines are k * tau from the start (no drift). When the thread wakes more than a tick late
+(a stalled machine), the missed deadlines are counted and skipped instead of run in a burst.
+
+An exception inside a tick brings the arm to a jerk-bounded stop (`Controller.stop`, then a task
+that never plans) and keeps the loop alive; the error is kept for the GUI and passed to the sink.
+`reset` clears it. Commands from the GUI (`submit`) run on this thread between two ticks, so the
+controller is only ever touched by this thread.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+import traceback
+from concurrent.futures import Future
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from jssa.controller import Controller, Tick
+from jssa.dynamics import TAU
+from jssa.human import HumanPose
+from jssa.safety import IndexParams
+
+from .inputs import HumanInput
+from .world import HoldTask
+
+STOP_TIME_LIMIT = 0.5
+"""At shutdown, the longest the loop keeps ticking to bring the arm to rest (s)."""
+
+FAULT_FREEZE_AFTER = 3
+"""Consecutive failing ticks after which the loop stops stepping the controller (the arm is then
+frozen where it is until reset)."""
+
+WINDOW = 250
+"""Ticks in the timing window shown in the GUI (2 s)."""
+
+
+@dataclass
+class TickRecord:
+    """One tick as the other threads see it. `seq` counts ticks over the whole session (the
+    controller's own `tick.k` restarts at a reset); timing in seconds."""
+
+    seq: int
+    tick: Tick
+    pose: HumanPose
+    wake: float          # time.perf_counter() when the thread woke for this tick (s)
+    period: float
+    lateness: float
+    step: float
+    overruns: int
+    missed: int
+    algorithm: str
+    params: IndexParams
+    world: int
+    task: str
+    triggers: int
+    infeasible: int
+    planner_error: str | None = None  # the controller's last planning problem (it keeps going)
+
+
+@dataclass
+class FaultEvent:
+    """An exception inside a tick (for the publisher to log and print)."""
+
+    seq: int
+    message: str
+    traceback: str
+
+
+@dataclass
+class LoopStats:
+    """Timing over the last `WINDOW` ticks (ms) and counters since the start."""
+
+    ticks: int
+    period_mean_ms: float
+    period_max_ms: float
+    lateness_max_ms: float
+    lateness_p99_ms: float
+    step_mean_ms: float
+    step_max_ms: float
+    overruns: int
+    missed: int
+    state: str
+    error: str | None
+
+
+class ControlLoop:
+    """The 125 Hz control thread around one `Controller` (replaceable by `swap`)."""
+
+    def __init__(self, controller: Controller, human: HumanInput, sink: Callable[[object], None] | None = None,
+                 tau: float = TAU, world: int = 0, task: str = "home"):
+        self.controller = controller
+        self.human = human
+        self.sink = sink or (lambda item: None)
+        self.tau = tau
+        self.world = world
+        self.task = task
+        self.latest: TickRecord | None = None
+        self.seq = 0
+        self.overruns = 0
+        self.missed = 0
+        self.faults = 0
+        self.error: str | None = None
+        self.paused = False
+        self._consecutive_faults = 0
+        self._frozen = False
+        self._commands: queue.SimpleQueue = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._stopped = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="jssa-control", daemon=True)
+        self._period = np.full(WINDOW, np.nan)
+        self._lateness = np.full(WINDOW, np.nan)
+        self._step = np.full(WINDOW, np.nan)
+
+    # ---- lifecycle ---------------------------------------------------------------------------
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout: float = 1.0) -> bool:
+        """Bring the arm to a jerk-bounded stop (at most STOP_TIME_LIMIT of ticks) and end the
+        thread. Returns whether it ended within `timeout`."""
+        self._stop.set()
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def submit(self, fn: Callable[["ControlLoop"], object]) -> Future:
+        """Run fn(loop) on the control thread before the next tick; the future gets its result
+        or its exception."""
+        fut: Future = Future()
+        if self._stopped.is_set() or self._stop.is_set():
+            fut.set_exception(RuntimeError("the control loop is not running"))
+            return fut
+        self._commands.put((fn, fut))
+        return fut
+
+    # ---- commands (run on the control thread through `submit`) -------------------------------
+    def set_safety(self, algorithm: str, params: IndexParams) -> None:
+        self.controller.set_algorithm(algorithm, params)
+
+    def set_task(self, task: str, give: Callable[[Controller, str], None]) -> None:
+        give(self.controller, task)
+        self.task = task
+
+    def set_paused(self, paused: bool) -> None:
+        self.paused = paused
+
+    def reset(self, give: Callable[[Controller, str], None] | None = None) -> None:
+        """Arm at rest at the start posture, fault cleared, the task given again."""
+        self.controller.reset()
+        if give is not None:
+            give(self.controller, self.task)
+        self.error = None
+        self._frozen = False
+        self._consecutive_faults = 0
+
+    def swap(self, controller: Controller, world: int, task: str) -> None:
+        """Run another controller (a new world) from the next tick on."""
+        self.controller = controller
+        self.world = world
+        self.task = task
+        self.error = None
+        self._frozen = False
+        self._consecutive_faults = 0
+
+    def now(self) -> float:
+        """Simulated time of the next tick (s)."""
+        return self.controller.k * self.controller.config.tau
+
+    # ---- statistics (any thread) -------------------------------------------------------------
+    def stats(self) -> LoopStats:
+        period, lateness, step = self._period.copy(), self._lateness.copy(), self._step.copy()
+        ok = np.isfinite(period)
+        if not ok.any():
+            nan = float("nan")
+            return LoopStats(self.seq, nan, nan, nan, nan, nan, nan, self.overruns, self.missed, self.state, self.error)
+        return LoopStats(
+            ticks=self.seq,
+            period_mean_ms=float(np.mean(period[ok]) * 1e3),
+            period_max_ms=float(np.max(period[ok]) * 1e3),
+            lateness_max_ms=float(np.max(lateness[ok]) * 1e3),
+            lateness_p99_ms=float(np.percentile(lateness[ok], 99) * 1e3),
+            step_mean_ms=float(np.mean(step[ok]) * 1e3),
+            step_max_ms=float(np.max(step[ok]) * 1e3),
+            overruns=self.overruns,
+            missed=self.missed,
+            state=self.state,
+            error=self.error,
+        )
+
+    @property
+    def state(self) -> str:
+        if self._stopped.is_set():
+            return "stopped"
+        if self._stop.is_set():
+            return "stopping"
+        if self._frozen:
+            return "fault (frozen)"
+        if self.error is not None:
+            return "fault (stopping the arm)"
+        return "paused" if self.paused else "running"
+
+    # ---- the thread --------------------------------------------------------------------------
+    def _drain_commands(self) -> None:
+        while True:
+            try:
+                fn, fut = self._commands.get_nowait()
+            except queue.Empty:
+                return
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                fut.set_result(fn(self))
+            except BaseException as e:  # noqa: BLE001 - handed to the caller
+                fut.set_exception(e)
+
+    def _fault(self, e: BaseException) -> None:
+        """A tick raised: stop the arm with bounded jerk and hold; freeze after repeats."""
+        self.faults += 1
+        self._consecutive_faults += 1
+        self.error = f"{type(e).__name__}: {e}"
+        self.sink(FaultEvent(self.seq, self.error, traceback.format_exc()))
+        if self._consecutive_faults >= FAULT_FREEZE_AFTER:
+            self._frozen = True
+            return
+        try:
+            c = self.controller
+            if not isinstance(c.task, HoldTask):
+                c.set_task(HoldTask(c.robot, c.planner))
+            c.stop()
+        except Exception:  # noqa: BLE001 - the stop itself failed: freeze
+            self._frozen = True
+
+    def _step_once(self, period: float, lateness: float, t_start: float) -> None:
+        c = self.controller
+        if self.paused or self._frozen:
+            return
+        try:
+            pose = self.human.pose_at(c.k * c.config.tau)
+            tick = c.step(pose)
+        except Exception as e:  # noqa: BLE001 - any failure: stop the arm, keep the loop
+            self._fault(e)
+            return
+        self._consecutive_faults = 0
+        step = time.perf_counter() - t_start
+        i = self.seq % WINDOW
+        self._period[i], self._lateness[i], self._step[i] = period, lateness, step
+        rec = TickRecord(self.seq, tick, pose, t_start, period, lateness, step, self.overruns, self.missed,
+                         c.config.algorithm, c.config.params, self.world, self.task, c.triggers, c.infeasible_count,
+                         getattr(c, "last_error", None))
+        self.seq += 1
+        self.latest = rec
+        self.sink(rec)
+
+    def _at_rest(self) -> bool:
+        c = self.controller
+        return bool(np.all(np.abs(c.dq) < 1e-6) and np.all(np.abs(c.ddq) < 1e-6))
+
+    def _run(self) -> None:
+        tau = self.tau
+        perf, sleep = time.perf_counter, time.sleep
+        t0 = perf()
+        k = 0
+        last = t0 - tau
+        stop_deadline = None
+        try:
+            while True:
+                if self._stop.is_set() and stop_deadline is None:
+                    # shutdown: the arm comes to rest with bounded jerk, then the thread ends
+                    stop_deadline = perf() + STOP_TIME_LIMIT
+                    self.paused = False
+                    try:
+                        c = self.controller
+                        c.set_task(HoldTask(c.robot, c.planner))
+                        c.stop()
+                    except Exception as e:  # noqa: BLE001
+                        self._fault(e)
+                if stop_deadline is not None and (self._at_rest() or self._frozen or perf() > stop_deadline):
+                    return
+                deadline = t0 + k * tau
+                now = perf()
+                if deadline > now:
+                    sleep(deadline - now)
+                    now = perf()
+                lateness = now - deadline
+                if lateness >= tau:  # woke a whole tick late or more: skip, do not burst
+                    skipped = int(lateness // tau)
+                    self.missed += skipped
+                    k += skipped
+                period = now - last
+                last = now
+                self._drain_commands()
+                self._step_once(period, lateness, now)
+                k += 1
+                if perf() > t0 + k * tau:  # this tick's work ran past the next deadline
+                    self.overruns += 1
+        finally:
+            self._stopped.set()
+            # fail the commands that will never run
+            while True:
+                try:
+                    _, fut = self._commands.get_nowait()
+                except queue.Empty:
+                    break
+                if fut.set_running_or_notify_cancel():
+                    fut.set_exception(RuntimeError("the control loop has stopped"))
+
+
+def fmt_ms(v: float) -> str:
+    return "-" if not math.isfinite(v) else f"{v:.2f}"

@@ -1,0 +1,208 @@
+"""The viser GUI panel: the controls and the status panel.
+
+Every callback is `async` (viser runs those in order on its event loop) and hands the work to
+the `DemoApp` (app/server.py): the controller is only touched by the control thread. Values the
+server writes back into a widget (a refused parameter, a scenario's defaults) fire the widget's
+callback with no client; those events are ignored, so no feedback loop can start.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from typing import TYPE_CHECKING
+
+from jssa.human import HUMAN_CAPSULE_NAMES
+from jssa.geometry import OBSTACLE_ID_OFFSET
+
+from .control import fmt_ms
+from .world import ALGORITHMS, TASK_LABEL, TASKS, shipped_scenarios
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .server import DemoApp
+
+RECORD_START = "Start recording"
+RECORD_STOP = "Stop recording"
+
+
+def _from_client(event) -> bool:
+    return event.client_id is not None
+
+
+class DemoGui:
+    def __init__(self, server, app: "DemoApp"):
+        self.server = server
+        self.app = app
+        gui = server.gui
+        gui.configure_theme(control_width="medium", show_share_button=False, brand_color=(245, 194, 33))
+
+        with gui.add_folder("Status"):
+            self.status = gui.add_markdown("starting ...")
+            self.link = gui.add_html("")
+        with gui.add_folder("Safety"):
+            self.algorithm = gui.add_dropdown("algorithm", ALGORITHMS, initial_value=app.algorithm)
+            p = app.params
+            self.lambda1 = gui.add_number("lambda1 (s)", p.lambda1, step=0.1,
+                                          hint="coefficient of d-dot in the safety index (6)")
+            self.lambda2 = gui.add_number("lambda2 (s^2)", p.lambda2, step=0.1,
+                                          hint="coefficient of d-ddot; 1 + lambda1 s + lambda2 s^2 needs negative real roots")
+            self.d_min = gui.add_number("d_min (m)", p.d_min, step=0.01, hint="safety margin (m)")
+            self.safety_msg = gui.add_markdown("")
+        with gui.add_folder("Task"):
+            self.task = gui.add_dropdown("task", tuple(TASKS), initial_value=TASK_LABEL.get(app.task, "home"))
+            self.pause = gui.add_button("Pause")
+            self.reset = gui.add_button("Reset (arm home, human back)")
+        with gui.add_folder("Scenario"):
+            names = shipped_scenarios()
+            self.scenario = gui.add_dropdown("shipped", names, initial_value=names[0] if names else "")
+            self.play = gui.add_button("Play (a drag takes over)")
+        with gui.add_folder("Recording"):
+            self.record = gui.add_button(RECORD_START)
+            self.record_msg = gui.add_markdown("not recording")
+        with gui.add_folder("View", expand_by_default=False):
+            self.capsules = gui.add_checkbox("show robot capsules", app.scene_view.show_capsules)
+
+        self.algorithm.on_update(self._on_safety)
+        self.lambda1.on_update(self._on_safety)
+        self.lambda2.on_update(self._on_safety)
+        self.d_min.on_update(self._on_safety)
+        self.task.on_update(self._on_task)
+        self.pause.on_click(self._on_pause)
+        self.reset.on_click(self._on_reset)
+        self.play.on_click(self._on_play)
+        self.record.on_click(self._on_record)
+        self.capsules.on_update(self._on_capsules)
+
+    # ---- callbacks ---------------------------------------------------------------------------
+    async def _on_safety(self, event) -> None:
+        if not _from_client(event):
+            return
+        target = event.target
+        key = {id(self.algorithm): "algorithm", id(self.lambda1): "lambda1", id(self.lambda2): "lambda2",
+               id(self.d_min): "d_min"}[id(target)]
+        ok, message = await self.app.change_safety(key, target.value)
+        self.safety_msg.content = message
+        if not ok:
+            self.show_safety()  # put the refused widget back to the applied value
+
+    async def _on_task(self, event) -> None:
+        if not _from_client(event):
+            return
+        async with self.app.gui_lock:
+            ok, message = await self.app.set_task(self.task.value)
+            if not ok:
+                self.task.value = TASK_LABEL.get(self.app.task, "home")
+            self.safety_msg.content = message
+
+    async def _on_pause(self, event) -> None:
+        async with self.app.gui_lock:
+            paused = await self.app.toggle_pause()
+            self.pause.label = "Resume" if paused else "Pause"
+
+    async def _on_reset(self, event) -> None:
+        async with self.app.gui_lock:
+            await self.app.reset()
+            self.pause.label = "Pause"
+
+    async def _on_play(self, event) -> None:
+        async with self.app.gui_lock:
+            ok, message = await self.app.play(self.scenario.value)
+            self.safety_msg.content = message
+            self.show_safety()
+            self.task.value = TASK_LABEL.get(self.app.task, "home")
+            self.pause.label = "Pause"
+
+    async def _on_record(self, event) -> None:
+        async with self.app.gui_lock:
+            if self.app.recording_active:
+                ok, message = await self.app.stop_recording()
+            else:
+                ok, message = await self.app.start_recording()
+            self.show_recording(self.app.recording_active, message)
+
+    async def _on_capsules(self, event) -> None:
+        self.app.scene_view.set_show_capsules(bool(self.capsules.value))
+
+    # ---- from the server ---------------------------------------------------------------------
+    def show_safety(self) -> None:
+        """Put the widgets at the applied values (their callbacks see no client: ignored)."""
+        app = self.app
+        self.algorithm.value = app.algorithm
+        self.lambda1.value = float(app.params.lambda1)
+        self.lambda2.value = float(app.params.lambda2)
+        self.d_min.value = float(app.params.d_min)
+
+    def show_recording(self, active: bool, message: str) -> None:
+        self._record_label(active)
+        self.record_msg.content = message
+
+    def _record_label(self, active: bool) -> None:
+        label = RECORD_STOP if active else RECORD_START
+        if self.record.label != label:
+            self.record.label = label
+
+    def set_viewer_link(self, url: str | None) -> None:
+        if url:
+            u = html.escape(url, quote=True)
+            self.link.content = (f'<p style="margin:0.2em 0 0.6em 0;font-size:0.9em"><a href="{u}" target="_blank" '
+                                 'rel="noopener">open the rerun viewer (live plots)</a></p>')
+        else:
+            self.link.content = ('<p style="margin:0.2em 0 0.6em 0;font-size:0.85em;color:#666">'
+                                 "rerun live stream off (--no-rerun); recordings still work</p>")
+
+    def refresh_status(self) -> None:
+        """The status panel (called by the scene thread, a few times a second)."""
+        text = status_markdown(self.app)
+        if text != self.status.content:
+            self.status.content = text
+        self._record_label(self.app.recording_active)
+
+
+def _num(v, fmt: str = ".3f") -> str:
+    return "-" if v is None or not math.isfinite(v) else format(v, fmt)
+
+
+def agent_name(agent_id: int) -> str:
+    if 1 <= agent_id <= len(HUMAN_CAPSULE_NAMES):
+        return f"human {agent_id} ({HUMAN_CAPSULE_NAMES[agent_id - 1]})"
+    return f"obstacle {agent_id - OBSTACLE_ID_OFFSET + 1}"
+
+
+def status_markdown(app: "DemoApp") -> str:
+    """The status panel as a markdown table (the headless tests read it too)."""
+    rec = app.loop.latest
+    st = app.loop.stats()
+    pose = app.human.pose()
+    rows = []
+    if rec is not None:
+        t = rec.tick
+        rows += [
+            ("distance", f"{t.d:.3f} m"),
+            ("phi", f"{t.phi:.4f}"),
+            ("safe control", "**ACTIVE**" if t.active else "idle"),
+            ("triggers", f"{rec.triggers}"),
+            ("infeasible ticks", f"{rec.infeasible}"),
+            ("critical pair", f"robot link {t.pair.robot_link} - {agent_name(t.pair.agent_id)}"),
+        ]
+    else:
+        rows.append(("distance", "-"))
+    rows += [
+        ("step time", f"{fmt_ms(st.step_mean_ms)} ms (max {fmt_ms(st.step_max_ms)})"),
+        ("loop period", f"{fmt_ms(st.period_mean_ms)} ms (max {fmt_ms(st.period_max_ms)})"),
+        ("lateness", f"max {fmt_ms(st.lateness_max_ms)} ms (p99 {fmt_ms(st.lateness_p99_ms)})"),
+        ("overruns / missed", f"{st.overruns} / {st.missed}"),
+        ("loop", st.state + (f": {st.error}" if st.error else "")),
+        ("human", f"x {pose.x:.3f} m, y {pose.y:.3f} m, heading {math.degrees(pose.yaw):.1f} deg"
+                  + (" (playing)" if app.human.playing else "")),
+        ("hand", "-" if pose.right_hand is None else
+         "x {:.3f}, y {:.3f}, z {:.3f} m".format(*(float(v) for v in pose.right_hand))),
+        ("refused input", app.human.count_summary()),
+        ("applied", f"{app.algorithm}, lambda1 {app.params.lambda1:g}, lambda2 {app.params.lambda2:g}, "
+                    f"d_min {app.params.d_min:g}, task {TASK_LABEL.get(app.task, app.task)}"),
+        ("ticks", f"{st.ticks}"),
+    ]
+    if rec is not None and rec.planner_error:
+        rows.append(("planner", rec.planner_error.replace("|", "/")))
+    if app.publisher.dropped:
+        rows.append(("rerun dropped", f"{app.publisher.dropped} ticks"))
+    return "| | |\n|---|---|\n" + "\n".join(f"| {k} | {v} |" for k, v in rows)

@@ -1,0 +1,322 @@
+"""The viser scene: floor, pedestal, the FANUC arm (the project's meshes from `jssa.meshes`, or
+its collision capsules when those are not available), the tool, the work table of the scenario,
+the human avatar with its two drag gizmos, and the critical pair.
+
+`SceneView.update` pushes the state of the latest tick; the `ScenePusher` thread calls it at
+SCENE_HZ, far below the control rate, so a slow browser never delays control. Every link is
+posed from a pinocchio Data of this module's own (`RobotPoser`).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from typing import Callable
+
+import numpy as np
+import trimesh
+
+from jssa.geometry import OBSTACLE_ID_OFFSET
+from jssa.human import HUMAN_CAPSULE_NAMES, RIGHT_ARM, HumanPose, HumanShape, human_capsules
+from jssa.robot import RobotModel
+
+from .inputs import yaw_quaternion
+from .poser import RobotPoser, segment_pose, wxyz
+
+try:  # the project's visual meshes (a colleague's module); capsules stand in without them
+    from jssa import meshes as _meshes
+except ImportError:  # pragma: no cover - depends on the checkout
+    _meshes = None
+
+SCENE_HZ = 30.0
+
+# the initial view: from the side, the robot on the left, the human on the right, room for the
+# GUI panel on the right of the page
+CAMERA_POSITION = (1.7, -3.4, 2.1)
+CAMERA_LOOK_AT = (1.55, 0.0, 0.65)
+
+SKIN = (224, 172, 140)
+SHIRT = (70, 110, 190)
+TROUSERS = (55, 60, 80)
+HUMAN_COLORS = {"head": SKIN, "core_body": SHIRT, "right_arm": SKIN, "left_arm": SKIN,
+                "right_leg": TROUSERS, "left_leg": TROUSERS}
+CAPSULE_COLOR = (120, 150, 200)
+TABLE_COLOR = (150, 120, 90)
+PEDESTAL_COLOR = (90, 90, 95)
+ACTIVE = (230, 40, 40)         # the safe control is acting
+CRITICAL = (255, 170, 60)      # the critical pair while the nominal control passes
+PAIR_IDLE = (40, 180, 80)
+
+
+def capsule_mesh(radius: float, length: float) -> trimesh.Trimesh:
+    """A capsule centred at the origin along +z (the colleague's mesh when available)."""
+    if _meshes is not None and hasattr(_meshes, "human_capsule_mesh"):
+        return _meshes.human_capsule_mesh(radius, length)
+    if length <= 0:
+        return trimesh.creation.icosphere(subdivisions=2, radius=radius)
+    return trimesh.creation.capsule(height=length, radius=radius, count=[16, 16])
+
+
+def _mesh(scene, name: str, mesh: trimesh.Trimesh, color, **kw):
+    return scene.add_mesh_simple(name, np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.uint32),
+                                 color=tuple(int(c) for c in color), **kw)
+
+
+class SceneView:
+    """Builds the scene once and updates it from ticks (call `update` from one thread only)."""
+
+    def __init__(self, server, robot: RobotModel, shape: HumanShape, show_capsules: bool = False):
+        self.server = server
+        self.scene = server.scene
+        self.robot = robot
+        self.shape = shape
+        self.poser = RobotPoser(robot)
+        self.show_capsules = show_capsules
+        self.meshes_available = _meshes is not None
+        self._lock = threading.RLock()
+        self._last_q: np.ndarray | None = None
+        self._last_body = None
+        self._last_arm: tuple | None = None
+        self._arm_length = -1.0
+        self._highlight: tuple | None = None
+        self._pair_key = None
+        self._obstacle_nodes: list = []
+        self._hand_gizmo_at: np.ndarray | None = None
+        self._revision = -1
+        self.dragging: set[tuple[int | None, str]] = set()
+        self._build()
+
+    # ---- building ----------------------------------------------------------------------------
+    def _build(self) -> None:
+        sc = self.scene
+        sc.set_up_direction("+z")
+        self.server.initial_camera.position = CAMERA_POSITION
+        self.server.initial_camera.look_at = CAMERA_LOOK_AT
+        sc.add_grid("/floor", width=8.0, height=8.0, cell_size=0.5, section_size=1.0, plane="xy")
+        self.poser.update(self.robot.home)
+        base_id = self.poser.frame_id("base_link")
+        height = float(self.poser.frame(base_id).translation[2])
+        if _meshes is not None and hasattr(_meshes, "pedestal_mesh"):
+            pedestal = _meshes.pedestal_mesh(height)
+        else:
+            pedestal = trimesh.creation.box(extents=(0.32, 0.32, height))
+            pedestal.apply_translation((0.0, 0.0, height / 2))
+        _mesh(sc, "/pedestal", pedestal, PEDESTAL_COLOR)
+
+        # the arm: one frame node per link, posed each push; visuals and capsules hang from them
+        visuals = []
+        if _meshes is not None:
+            try:
+                visuals = list(_meshes.robot_visuals(self.robot))
+                visuals.append(_meshes.tool_visual())
+            except Exception as e:  # noqa: BLE001 - a broken mesh module must not stop the demo
+                print(f"jssa-demo: robot meshes unavailable ({type(e).__name__}: {e}); showing capsules",
+                      file=sys.stderr)
+                visuals = []
+                self.meshes_available = False
+        frames = [v.frame for v in visuals] + [c.link for c in self.robot.capsules]
+        self.frame_names = list(dict.fromkeys(frames))
+        self.frame_ids = [self.poser.frame_id(f) for f in self.frame_names]
+        self.frame_nodes = {f: sc.add_frame(f"/robot/{f}", show_axes=False) for f in self.frame_names}
+        for i, v in enumerate(visuals):
+            _mesh(sc, f"/robot/{v.frame}/visual_{i}", v.mesh, v.color)
+        self.capsule_nodes = {}
+        for c in self.robot.capsules:
+            q, centre = segment_pose(c.a, c.b)
+            node = _mesh(sc, f"/robot/{c.link}/capsule_{c.id}", capsule_mesh(c.radius, float(np.linalg.norm(c.b - c.a))),
+                         CAPSULE_COLOR, opacity=0.35, wxyz=q, position=centre,
+                         visible=self.show_capsules or not self.meshes_available)
+            self.capsule_nodes[c.id] = node
+
+        # the human: a body frame on the floor, capsules in it; the right arm follows the hand
+        self.human_frame = sc.add_frame("/human", show_axes=False)
+        self.human_nodes = {}
+        for i, name in enumerate(HUMAN_CAPSULE_NAMES):
+            a, b = self.shape.segments[i]
+            q, centre = segment_pose(a, b)
+            length = float(np.linalg.norm(b - a))
+            self.human_nodes[i] = _mesh(sc, f"/human/{name}", capsule_mesh(self.shape.radii[i], length),
+                                        HUMAN_COLORS.get(name, SHIRT), wxyz=q, position=centre)
+            if i == RIGHT_ARM:
+                self._arm_length = length
+        self.body_gizmo = sc.add_transform_controls(
+            "/gizmo/body", scale=0.8, active_axes=(True, True, False), depth_test=False, line_width=3.0)
+        self.hand_gizmo = sc.add_transform_controls(
+            "/gizmo/hand", scale=0.22, disable_rotations=True, depth_test=False, line_width=2.5)
+
+        # the critical pair M-H
+        self.pair_line = sc.add_line_segments("/pair/line", np.zeros((1, 2, 3), np.float32),
+                                              np.array(PAIR_IDLE, np.uint8), thickness=0.012)
+        self.pair_robot = sc.add_icosphere("/pair/robot_point", radius=0.025, color=PAIR_IDLE)
+        self.pair_human = sc.add_icosphere("/pair/human_point", radius=0.025, color=PAIR_IDLE)
+
+    def set_obstacles(self, obstacles) -> None:
+        with self._lock:
+            for node in self._obstacle_nodes:
+                node.remove()
+            self._obstacle_nodes = []
+            for k, ob in enumerate(obstacles):
+                name = f"/obstacles/{k + 1}"
+                if ob.kind == "box":
+                    node = self.scene.add_box(name, color=TABLE_COLOR, dimensions=tuple(float(s) for s in ob.size),
+                                              position=tuple(float(c) for c in ob.center))
+                else:
+                    q, centre = segment_pose(ob.a, ob.b)
+                    node = _mesh(self.scene, name, capsule_mesh(ob.radius, float(np.linalg.norm(ob.b - ob.a))),
+                                 TABLE_COLOR, wxyz=q, position=centre)
+                self._obstacle_nodes.append(node)
+            self._highlight = None
+
+    def set_show_capsules(self, show: bool) -> None:
+        with self._lock:
+            self.show_capsules = show
+            self._highlight = None  # re-applied (with visibility) at the next update
+
+    # ---- updating ----------------------------------------------------------------------------
+    def place_body_gizmo(self, pose: HumanPose) -> None:
+        with self._lock:
+            self.body_gizmo.position = (float(pose.x), float(pose.y), 0.0)
+            self.body_gizmo.wxyz = yaw_quaternion(pose.yaw)
+
+    def place_hand_gizmo(self, hand: np.ndarray) -> None:
+        with self._lock:
+            self.hand_gizmo.position = tuple(float(v) for v in hand)
+            self._hand_gizmo_at = np.array(hand, dtype=float)
+
+    def update(self, rec, pose: HumanPose, hand: np.ndarray, revision: int) -> None:
+        """Push one state: the arm of tick record `rec` (or nothing yet), the human `pose`, the
+        hand gizmo at `hand`; the body gizmo moves too when the server moved the human
+        (`revision` changed: reset, playback)."""
+        with self._lock, self.server.atomic():
+            if rec is not None:
+                self._robot(rec.tick.q)
+            self._human(pose)
+            body_dragged = any(n == "body" for _, n in self.dragging)
+            hand_dragged = any(n == "hand" for _, n in self.dragging)
+            if revision != self._revision and not body_dragged:
+                self._revision = revision
+                self.place_body_gizmo(pose)
+            if not hand_dragged and (self._hand_gizmo_at is None or np.max(np.abs(self._hand_gizmo_at - hand)) > 1e-4):
+                self.place_hand_gizmo(hand)
+            if rec is not None:
+                self._pair(rec)
+
+    def _robot(self, q: np.ndarray) -> None:
+        if self._last_q is not None and np.array_equal(q, self._last_q):
+            return
+        self._last_q = np.array(q)
+        self.poser.update(q)
+        for name, fid in zip(self.frame_names, self.frame_ids):
+            M = self.poser.frame(fid)
+            node = self.frame_nodes[name]
+            node.position = M.translation
+            node.wxyz = wxyz(M.rotation)
+
+    def _human(self, pose: HumanPose) -> None:
+        body = (pose.x, pose.y, pose.yaw)
+        if body != self._last_body:
+            self._last_body = body
+            self.human_frame.position = (float(pose.x), float(pose.y), 0.0)
+            self.human_frame.wxyz = yaw_quaternion(pose.yaw)
+        # the right arm, in the body frame
+        seg = human_capsules(pose, self.shape)[RIGHT_ARM]
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        local = (seg - np.array([pose.x, pose.y, 0.0])) @ R
+        key = tuple(np.round(local.ravel(), 4))
+        if key == self._last_arm:
+            return
+        self._last_arm = key
+        length = float(np.linalg.norm(local[1] - local[0]))
+        q, centre = segment_pose(local[0], local[1])
+        if abs(length - self._arm_length) > 0.005:  # rebuild the stretched capsule
+            self._arm_length = length
+            color = self.human_nodes[RIGHT_ARM].color
+            self.human_nodes[RIGHT_ARM] = _mesh(self.scene, f"/human/{HUMAN_CAPSULE_NAMES[RIGHT_ARM]}",
+                                                capsule_mesh(self.shape.radii[RIGHT_ARM], length), color,
+                                                wxyz=q, position=centre)
+        else:
+            node = self.human_nodes[RIGHT_ARM]
+            node.position = centre
+            node.wxyz = q
+
+    def _pair(self, rec) -> None:
+        tick = rec.tick
+        p = tick.pair
+        active = bool(tick.active)
+        key = (tuple(np.round(p.robot_surface, 4)), tuple(np.round(p.agent_surface, 4)), active)
+        if key != self._pair_key:
+            self._pair_key = key
+            color = ACTIVE if active else PAIR_IDLE
+            self.pair_line.points = np.array([[p.robot_surface, p.agent_surface]], np.float32)
+            self.pair_line.colors = np.tile(np.array(color, np.uint8), (1, 2, 1))
+            self.pair_robot.position = tuple(float(v) for v in p.robot_surface)
+            self.pair_human.position = tuple(float(v) for v in p.agent_surface)
+            self.pair_robot.color = color
+            self.pair_human.color = color
+        highlight = (int(p.robot_link), int(p.agent_id), active, self.show_capsules)
+        if highlight != self._highlight:
+            self._apply_highlight(self._highlight, highlight)
+            self._highlight = highlight
+
+    def _apply_highlight(self, old, new) -> None:
+        link, agent, active, show = new
+        color = ACTIVE if active else CRITICAL
+        for cid, node in self.capsule_nodes.items():
+            critical = cid == link
+            node.color = color if critical else CAPSULE_COLOR
+            node.opacity = 0.6 if critical else 0.35
+            node.visible = show or critical or not self.meshes_available
+        for i, node in self.human_nodes.items():
+            node.color = color if i + 1 == agent else HUMAN_COLORS.get(HUMAN_CAPSULE_NAMES[i], SHIRT)
+        for k, node in enumerate(self._obstacle_nodes):
+            node.color = color if OBSTACLE_ID_OFFSET + k == agent else TABLE_COLOR
+
+
+class ScenePusher:
+    """The thread that pushes the latest state to the browsers at SCENE_HZ and calls
+    `every_fifth` (the status panel) at a fifth of that rate."""
+
+    def __init__(self, view: SceneView, state: Callable[[], tuple], every_fifth: Callable[[], None] | None = None,
+                 hz: float = SCENE_HZ):
+        self.view = view
+        self.state = state
+        self.every_fifth = every_fifth
+        self.period = 1.0 / hz
+        self.pushes = 0
+        self.errors = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="jssa-scene", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout: float = 0.5) -> None:
+        self._stop.set()
+        self._thread.join(timeout)
+
+    def _run(self) -> None:
+        t0 = time.perf_counter()
+        k = 0
+        last_error = 0.0
+        while not self._stop.is_set():
+            try:
+                rec, pose, hand, revision = self.state()
+                self.view.update(rec, pose, hand, revision)
+                if self.every_fifth is not None and k % 5 == 0:
+                    self.every_fifth()
+                self.pushes += 1
+            except Exception as e:  # noqa: BLE001 - the scene thread never dies
+                self.errors += 1
+                now = time.monotonic()
+                if now - last_error > 5.0:
+                    last_error = now
+                    print(f"jssa-demo: scene update failed: {type(e).__name__}: {e}", file=sys.stderr)
+            k += 1
+            delay = t0 + k * self.period - time.perf_counter()
+            if delay < 0:  # fell behind: no catching up, just go on
+                t0, k = time.perf_counter(), 0
+                delay = self.period
+            self._stop.wait(delay)

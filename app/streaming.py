@@ -1,0 +1,505 @@
+"""rerun for the demo: a publisher thread fed by a queue, so the control thread never waits for
+rerun or the disk.
+
+The live stream is a rerun gRPC server (bound to the demo's --host) that the rerun web viewer
+from the rerun-sdk wheel connects to. While a recording runs, the same entities go to
+`recordings/<UTC time>-<algo>.rrd` as well, through a second recording stream of their own, so
+starting and stopping a recording never touches the live stream. At the stop, the human motion
+of the recorded span is written beside it as `recordings/<same name>.toml`, a scenario file that
+`jssa run` replays headless.
+
+Entities and blueprint are the library's (`jssa.recording`), plus `/plots/loop/...` (ms): the
+control loop's period, lateness, step time and overrun count.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import socket
+import sys
+import threading
+import time
+from concurrent.futures import Future
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from jssa.dynamics import TAU
+from jssa.human import RIGHT_ARM, HumanShape, body_rotation
+from jssa.recording import blueprint, log_scene, log_static_scene
+from jssa.robot import RobotModel
+from jssa.scenario import Scenario, dump_scenario
+
+from .control import FaultEvent, TickRecord
+from .poser import RobotPoser
+
+APPLICATION_ID = "jssa-demo"
+LIVE_MEMORY_LIMIT = "512MB"
+"""What the live gRPC server keeps for late viewers; the oldest data goes first."""
+QUEUE_LIMIT = 5000
+"""Ticks waiting for the publisher (40 s) before new ones are dropped (and counted)."""
+
+
+class PortTaken(RuntimeError):
+    """A port the demo needs is in use."""
+
+
+def check_port_free(host: str, port: int, what: str) -> None:
+    """Raise PortTaken unless (host, port) can be bound right now."""
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            raise PortTaken(f"{what} port {port} on {host} is not available ({e.strerror or e}); "
+                            f"free it or choose another port") from None
+
+
+@dataclass
+class LiveStream:
+    """The live rerun stream: gRPC server plus web viewer."""
+
+    rec: rr.RecordingStream
+    grpc_uri: str
+    viewer_url: str
+
+    @classmethod
+    def start(cls, host: str, grpc_port: int, web_port: int) -> "LiveStream":
+        """Serve the live stream on (host, grpc_port) and the web viewer on web_port. Raises
+        PortTaken when either port is in use (rerun itself would only log an error for gRPC)."""
+        check_port_free(host, grpc_port, "rerun gRPC")
+        check_port_free("0.0.0.0", web_port, "rerun web viewer")
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"live-{utc_stamp()}")
+        sink = rr.GrpcServerSink(bind_ip=host, port=grpc_port, server_memory_limit=LIVE_MEMORY_LIMIT)
+        rec.set_sinks(sink, default_blueprint=blueprint())
+        uri = f"rerun+http://{display_host(host)}:{grpc_port}/proxy"
+        try:
+            rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=uri)
+        except RuntimeError as e:
+            rec.disconnect()
+            raise PortTaken(f"rerun web viewer port {web_port}: {e}") from None
+        from urllib.parse import quote
+
+        url = f"http://{display_host(host)}:{web_port}/?url={quote(uri, safe='')}"
+        return cls(rec, uri, url)
+
+
+def display_host(host: str) -> str:
+    return "127.0.0.1" if host in ("0.0.0.0", "") else host
+
+
+def utc_stamp(now: datetime | None = None) -> str:
+    return (now or datetime.now(timezone.utc)).strftime("%Y%m%dT%H%M%SZ")
+
+
+LOOP_ENTITIES = ["/plots/loop/period_ms", "/plots/loop/lateness_ms", "/plots/loop/step_ms", "/plots/loop/overruns"]
+
+LOOP_CLOCK = "loop_clock"
+"""A timeline of the recordings besides `tick` and `sim_time`: when the control thread woke for
+the tick (time.perf_counter, s), to line a tick up with other clocks of the machine."""
+
+
+def tick_values(r: TickRecord) -> dict[str, float]:
+    """The scalar series of one tick: the entities of jssa.recording (TickLogger's values, in
+    the same units) and the loop's timing (ms)."""
+    t = r.tick
+    jerk = np.degrees(t.u)
+    out = {
+        "/plots/distance": t.d,
+        "/plots/d_min": r.params.d_min,
+        "/plots/velocity": t.d_dot,
+        "/plots/acceleration": t.d_ddot,
+        "/plots/critical_link/robot": float(t.pair.robot_link),
+        "/plots/critical_link/human": float(t.pair.agent_id),
+        "/plots/active": 1.0 if t.active else 0.0,
+        "/plots/phi": t.phi,
+        "/plots/loop/period_ms": r.period * 1e3,
+        "/plots/loop/lateness_ms": r.lateness * 1e3,
+        "/plots/loop/step_ms": r.step * 1e3,
+        "/plots/loop/overruns": float(r.overruns),
+    }
+    for i in range(len(jerk)):
+        out[f"/plots/jerk/j{i + 1}"] = float(jerk[i])
+    return out
+
+
+class RerunStream:
+    """One rerun recording stream fed with TickRecords, its tick timeline starting at `seq0`.
+
+    Scalars are sent in columns of BATCH ticks (one `send_columns` per entity; row by row, the
+    series of one tick cost about 1 ms of this thread at 125 Hz); the 3D scene goes row by row
+    every `scene_every` ticks through jssa.recording.log_scene."""
+
+    BATCH = 16  # ticks per column batch (0.128 s of live latency)
+
+    def __init__(self, rec: rr.RecordingStream, robot: RobotModel, human_radii: np.ndarray, obstacles, d_min: float,
+                 seq0: int = 0, tau: float = TAU, scene_every: int = 4):
+        self.rec = rec
+        self.poser = RobotPoser(robot)
+        self.robot_radii = np.array([c.radius for c in robot.capsules])
+        self.human_radii = np.asarray(human_radii)
+        self.jerk_deg = np.degrees(robot.limits.jerk)
+        self.seq0 = seq0
+        self.tau = tau
+        self.scene_every = scene_every
+        self._k: list[int] = []
+        self._clock: list[float] = []
+        self._values: dict[str, list[float]] = {}
+        self.static(obstacles, d_min, first=True)
+
+    def static(self, obstacles, d_min: float, first: bool = False) -> None:
+        if not first:
+            self.rec.log("/world/obstacles", rr.Clear(recursive=True), static=True)
+        log_static_scene(self.rec, obstacles, d_min, self.jerk_deg)
+        self.rec.log("/plots/loop/period_ms", rr.SeriesLines(names="period (ms)"), static=True)
+        self.rec.log("/plots/loop/lateness_ms", rr.SeriesLines(names="lateness (ms)"), static=True)
+        self.rec.log("/plots/loop/step_ms", rr.SeriesLines(names="step time (ms)"), static=True)
+        self.rec.log("/plots/loop/overruns", rr.SeriesLines(names="overruns"), static=True)
+
+    def log(self, r: TickRecord) -> None:
+        k = r.seq - self.seq0
+        self._k.append(k)
+        self._clock.append(r.wake)
+        for entity, v in tick_values(r).items():
+            self._values.setdefault(entity, []).append(v)
+        if k % self.scene_every == 0:
+            t = r.tick
+            self.poser.update(t.q)
+            rec = self.rec
+            rec.set_time("tick", sequence=k)
+            rec.set_time("sim_time", duration=k * self.tau)
+            rec.set_time(LOOP_CLOCK, duration=r.wake)
+            log_scene(rec, self.poser.capsule_segments(), self.robot_radii, t.human_segments, self.human_radii,
+                      [t.pair.robot_surface, t.pair.agent_surface], bool(t.active))
+        if len(self._k) >= self.BATCH:
+            self.flush_columns()
+
+    def flush_columns(self) -> None:
+        if not self._k:
+            return
+        k = np.asarray(self._k, dtype=np.int64)
+        idx = [rr.TimeColumn("tick", sequence=k), rr.TimeColumn("sim_time", duration=k * self.tau),
+               rr.TimeColumn(LOOP_CLOCK, duration=np.asarray(self._clock))]
+        for entity, values in self._values.items():
+            self.rec.send_columns(entity, indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(values, float)))
+        self._k, self._clock, self._values = [], [], {}
+
+    def text(self, message: str, level: str = "ERROR") -> None:
+        self.rec.log("/log", rr.TextLog(message, level=level))
+
+
+class HumanPath:
+    """The human motion of a recorded span as scenario rows: one row where the pose changes and
+    one at the last tick it held, so linear interpolation gives back the pose of every tick."""
+
+    def __init__(self, seq0: int, shape: HumanShape, tau: float = TAU):
+        self.seq0 = seq0
+        self.shape = shape
+        self.tau = tau
+        self.rows: list[tuple[float, tuple]] = []
+        self.last: tuple | None = None
+        self.last_t = 0.0
+        self.has_hand = False
+
+    def add(self, seq: int, pose) -> None:
+        t = (seq - self.seq0) * self.tau
+        if pose.right_hand is not None:
+            self.has_hand = True
+            hand = tuple(float(v) for v in pose.right_hand)
+        else:  # the end of the hanging arm: the same capsules as no hand at all
+            end = body_rotation(pose.yaw) @ self.shape.segments[RIGHT_ARM, 1] + np.array([pose.x, pose.y, 0.0])
+            hand = tuple(float(v) for v in end)
+        vec = (float(pose.x), float(pose.y), float(pose.yaw)) + hand
+        if self.last is None:
+            self.rows.append((t, vec))
+        elif vec != self.last:
+            if self.rows[-1][0] < self.last_t:
+                self.rows.append((self.last_t, self.last))
+            self.rows.append((t, vec))
+        self.last = vec
+        self.last_t = t
+
+    def finish(self) -> tuple[np.ndarray, np.ndarray | None, float]:
+        """(path rows [t, x, y, yaw], hand rows [t, x, y, z] or None, duration s)."""
+        if self.last is None:
+            return np.zeros((0, 4)), None, 0.0
+        rows = list(self.rows)
+        if rows[-1][0] < self.last_t:
+            rows.append((self.last_t, self.last))
+        t = np.array([r[0] for r in rows])
+        v = np.array([r[1] for r in rows])
+        yaw = np.unwrap(v[:, 2])
+        path = np.column_stack([t, v[:, 0], v[:, 1], yaw])
+        hand = np.column_stack([t, v[:, 3:6]]) if self.has_hand else None
+        return path, hand, self.last_t + self.tau
+
+
+@dataclass
+class RecordingInfo:
+    """What the recording knows at its start (from the server's state)."""
+
+    algorithm: str
+    params: object           # IndexParams
+    task: str                # library task name
+    start_deg: np.ndarray
+    waypoints_deg: list
+    segment_time: float
+    obstacles: list
+    host_delay: float = 0.1
+
+
+@dataclass
+class Recording:
+    rrd: Path
+    toml: Path
+    rec: rr.RecordingStream
+    stream: RerunStream | None
+    path: HumanPath
+    info: RecordingInfo
+    started: datetime
+    seq0: int | None = None
+    ticks: int = 0
+
+
+@dataclass
+class RecordingResult:
+    rrd: Path
+    toml: Path
+    ticks: int
+    duration_s: float
+
+
+class _World:
+    def __init__(self, obstacles, d_min: float):
+        self.obstacles, self.d_min = obstacles, d_min
+
+
+class Publisher:
+    """The rerun publisher thread. `put` never blocks (the control thread calls it); commands
+    (world change, recording start / stop) go through the same queue, so they apply exactly
+    between two ticks."""
+
+    def __init__(self, robot: RobotModel, shape: HumanShape, obstacles, d_min: float, live: LiveStream | None,
+                 recordings_dir: Path, tau: float = TAU, log=None):
+        self.robot = robot
+        self.shape = shape
+        self.obstacles = list(obstacles)
+        self.d_min = d_min
+        self.live = live
+        self.recordings_dir = Path(recordings_dir)
+        self.tau = tau
+        self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+        self.dropped = 0
+        self.published = 0
+        self.recording: Recording | None = None
+        self.last_result: RecordingResult | None = None
+        self.errors = 0
+        self._last_error_log = -1e9
+        self._q: queue.Queue = queue.Queue()
+        self._thread = threading.Thread(target=self._run, name="jssa-rerun", daemon=True)
+        self._live_stream: RerunStream | None = None
+
+    # ---- any thread --------------------------------------------------------------------------
+    def start(self) -> None:
+        self._thread.start()
+
+    def put(self, item) -> None:
+        """From the control thread: a TickRecord or a FaultEvent. Never blocks; when the
+        publisher is far behind, ticks are dropped and counted."""
+        if isinstance(item, TickRecord) and self._q.qsize() >= QUEUE_LIMIT:
+            self.dropped += 1
+            return
+        self._q.put_nowait(item)
+
+    def set_world(self, obstacles, d_min: float) -> None:
+        self._q.put_nowait(_World(list(obstacles), d_min))
+
+    def start_recording(self, info: RecordingInfo) -> Future:
+        """Start writing a recording; the future gets the .rrd path (or an error)."""
+        fut: Future = Future()
+        self._q.put_nowait(("start", info, fut))
+        return fut
+
+    def stop_recording(self) -> Future:
+        """Stop the recording; the future gets a RecordingResult, or None if none ran."""
+        fut: Future = Future()
+        self._q.put_nowait(("stop", None, fut))
+        return fut
+
+    @property
+    def recording_active(self) -> bool:
+        return self.recording is not None
+
+    def close(self, timeout: float = 1.0) -> RecordingResult | None:
+        """Publish what is queued, close an open recording (flushed) and end the thread.
+        Returns the closed recording, if one was open."""
+        if not self._thread.is_alive():
+            return None
+        fut: Future = Future()
+        self._q.put_nowait(("close", None, fut))
+        try:
+            return fut.result(timeout)
+        except Exception as e:  # noqa: BLE001
+            self.log(f"jssa-demo: closing the rerun publisher: {e}")
+            return None
+        finally:
+            self._thread.join(max(0.05, timeout / 4))
+
+    # ---- the thread --------------------------------------------------------------------------
+    def _run(self) -> None:
+        if self.live is not None:
+            try:
+                self._live_stream = RerunStream(self.live.rec, self.robot, self.shape.radii, self.obstacles, self.d_min)
+            except Exception as e:  # noqa: BLE001
+                self.log(f"jssa-demo: the live rerun stream failed: {e}")
+                self._live_stream = None
+        while True:
+            try:
+                item = self._q.get(timeout=0.1)
+            except queue.Empty:  # quiet (paused): send what is batched
+                for st in (self._live_stream, self.recording.stream if self.recording else None):
+                    if st is not None:
+                        st.flush_columns()
+                continue
+            try:
+                if isinstance(item, TickRecord):
+                    self._tick(item)
+                elif isinstance(item, FaultEvent):
+                    self._fault(item)
+                elif isinstance(item, _World):
+                    self.obstacles, self.d_min = item.obstacles, item.d_min
+                    if self._live_stream is not None:
+                        self._live_stream.static(item.obstacles, item.d_min)
+                else:
+                    kind, arg, fut = item
+                    if kind == "start":
+                        self._done(fut, self._start(arg))
+                    elif kind == "stop":
+                        self._done(fut, self._stop())
+                    elif kind == "close":
+                        self._drain()
+                        res = self._stop()
+                        if self._live_stream is not None:
+                            try:
+                                self._live_stream.flush_columns()
+                                self._live_stream.rec.flush(timeout_sec=0.5)
+                            except Exception:  # noqa: BLE001
+                                pass
+                        self._done(fut, res)
+                        return
+            except Exception as e:  # noqa: BLE001 - a rerun or disk problem never ends the thread
+                self.errors += 1
+                now = time.monotonic()
+                if now - self._last_error_log > 5.0:  # at most one line per 5 s, not one per tick
+                    self._last_error_log = now
+                    self.log(f"jssa-demo: rerun publisher: {type(e).__name__}: {e} ({self.errors} errors so far)")
+                if isinstance(item, tuple) and not item[2].done():
+                    item[2].set_exception(e)
+
+    @staticmethod
+    def _done(fut: Future, value) -> None:
+        if isinstance(value, Exception):
+            fut.set_exception(value)
+        else:
+            fut.set_result(value)
+
+    def _drain(self) -> None:
+        """Publish every tick still queued (at close)."""
+        while True:
+            try:
+                item = self._q.get_nowait()
+            except queue.Empty:
+                return
+            if isinstance(item, TickRecord):
+                self._tick(item)
+            elif isinstance(item, tuple) and not item[2].done():
+                item[2].set_exception(RuntimeError("the publisher is closing"))
+
+    def _tick(self, r: TickRecord) -> None:
+        if self._live_stream is not None:
+            self._live_stream.log(r)
+        rc = self.recording
+        if rc is not None:
+            if rc.seq0 is None:
+                rc.seq0 = r.seq
+                rc.path.seq0 = r.seq
+                rc.stream = RerunStream(rc.rec, self.robot, self.shape.radii, rc.info.obstacles,
+                                        r.params.d_min, seq0=r.seq, tau=self.tau)
+            rc.stream.log(r)
+            rc.path.add(r.seq, r.pose)
+            rc.ticks += 1
+        self.published += 1
+
+    def _fault(self, ev: FaultEvent) -> None:
+        self.log(f"jssa-demo: control tick {ev.seq} failed, stopping the arm: {ev.message}\n{ev.traceback}")
+        for s in (self._live_stream, self.recording.stream if self.recording else None):
+            if s is not None:
+                s.text(f"control tick failed, arm stopping: {ev.message}")
+
+    def _start(self, info: RecordingInfo):
+        if self.recording is not None:
+            return RuntimeError(f"already recording to {self.recording.rrd}")
+        self.recordings_dir.mkdir(parents=True, exist_ok=True)
+        started = datetime.now(timezone.utc)
+        stem = f"{utc_stamp(started)}-{info.algorithm}"
+        rrd = self.recordings_dir / f"{stem}.rrd"
+        n = 2
+        while rrd.exists() or rrd.with_suffix(".toml").exists():
+            rrd = self.recordings_dir / f"{stem}-{n}.rrd"
+            n += 1
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=rrd.stem)
+        rec.save(str(rrd), default_blueprint=blueprint())
+        rc = Recording(rrd=rrd, toml=rrd.with_suffix(".toml"), rec=rec, stream=None,
+                       path=HumanPath(0, self.shape, self.tau), info=info, started=started)
+        self.recording = rc
+        return rrd
+
+    def _stop(self):
+        rc = self.recording
+        if rc is None:
+            return None
+        self.recording = None
+        rec = rc.rec
+        if rc.stream is None:  # no tick arrived: still a valid (static-only) recording
+            RerunStream(rec, self.robot, self.shape.radii, rc.info.obstacles, self.d_min)
+        else:
+            rc.stream.flush_columns()
+        rec.flush(timeout_sec=2.0)
+        rec.disconnect()
+        path, hand, duration = rc.path.finish()
+        if len(path) == 0:
+            path = np.zeros((1, 4))
+            duration = self.tau
+        rc.toml.write_text(session_scenario_text(rc, path, hand, duration))
+        res = RecordingResult(rc.rrd, rc.toml, rc.ticks, duration)
+        self.last_result = res
+        return res
+
+
+def session_scenario_text(rc: Recording, path: np.ndarray, hand: np.ndarray | None, duration: float) -> str:
+    """The recorded span as a scenario file (jssa.scenario.dump_scenario), with a header."""
+    info = rc.info
+    p = info.params
+    safety = {"algorithm": info.algorithm, "lambda1": float(p.lambda1), "lambda2": float(p.lambda2),
+              "d_min": float(p.d_min), "eta": float(p.eta)}
+    if not math.isclose(info.host_delay, 0.1):
+        safety["host_delay"] = float(info.host_delay)
+    task = info.task if info.task in ("home", "waypoints", "handover") else "home"
+    if task == "handover" and hand is None:
+        task = "home"
+    sc = Scenario(name=rc.rrd.stem, duration=float(duration), task=task, start_deg=np.asarray(info.start_deg, float),
+                  waypoints_deg=list(info.waypoints_deg) if task == "waypoints" else [],
+                  segment_time=float(info.segment_time), path=path, right_hand=hand,
+                  obstacles=list(info.obstacles), safety=safety, source=str(rc.toml))
+    header = (
+        f"# Recorded by jssa-demo, {rc.started.strftime('%Y-%m-%d %H:%M:%S')} UTC: the human motion of a browser\n"
+        f"# session ({len(path)} rows, {duration:.2f} s), for `jssa run {rc.toml.name}`. The robot starts at\n"
+        "# rest at the posture it had when the recording started, with the task and safety parameters of\n"
+        "# that moment; later changes made in the GUI are not part of this file.\n"
+    )
+    return header + dump_scenario(sc)
+

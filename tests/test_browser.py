@@ -1,0 +1,79 @@
+"""The demo in a real browser: Debian's Chromium driven by Playwright, rendering the page with
+software WebGL. The scene must draw, and a mouse drag of the body gizmo must move the server's
+human and change the distance the controller sees."""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.screenshot import (CHROMIUM, VIEWPORT, canvas_pixels, close_notifications, free_port, launch, project,
+                            robot_drawn, wait_for_scene)
+
+pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(),
+                                reason=f"Chromium not installed at {CHROMIUM} (apt-get install -y chromium)")
+
+
+@pytest.fixture()
+def demo(tmp_path):
+    from app.server import DemoApp, DemoConfig
+
+    app = DemoApp(DemoConfig(port=free_port(), rerun=False, recordings_dir=tmp_path / "recordings"))
+    app.start()
+    try:
+        yield app
+    finally:
+        app.shutdown()
+
+
+def test_page_renders_the_scene_and_a_mouse_drag_moves_the_human(demo, tmp_path):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = launch(p)
+        try:
+            page = browser.new_page(viewport=VIEWPORT)
+            page.goto(demo.url)
+            camera = wait_for_scene(page, demo.server)
+            close_notifications(page)
+            shot = tmp_path / "demo.png"
+            page.screenshot(path=str(shot))
+            assert shot.stat().st_size > 10_000
+            rgb = canvas_pixels(page)
+            assert robot_drawn(rgb)
+            assert rgb.std() > 10  # not one flat colour
+
+            before = demo.human.pose()
+            d_before = demo.loop.latest.tick.d
+            assert (before.x, before.y, before.yaw) == (2.0, 0.0, math.pi)
+            # the body gizmo faces the robot: its local x arrow points along world -x. Grab the
+            # arrow near its tip and pull it 0.6 m further toward the robot.
+            length = 0.8  # the gizmo's scale (app/scene.py)
+            grab = project(camera, (before.x - 0.95 * length, 0.0, 0.0))
+            to = project(camera, (before.x - 0.95 * length - 0.6, 0.0, 0.0))
+            assert 0 < grab[0] < VIEWPORT["width"] and 0 < grab[1] < VIEWPORT["height"]
+            page.mouse.move(*grab)
+            page.mouse.down()
+            for i in range(1, 21):
+                page.mouse.move(grab[0] + (to[0] - grab[0]) * i / 20, grab[1] + (to[1] - grab[1]) * i / 20)
+                time.sleep(0.03)
+            page.mouse.up()
+
+            end = time.monotonic() + 10
+            while time.monotonic() < end and demo.human.pose().x > before.x - 0.3:
+                time.sleep(0.05)
+            after = demo.human.pose()
+            assert after.x < before.x - 0.3, f"the human did not follow the drag: {after}"
+            assert abs(after.y) < 0.05 and after.yaw == pytest.approx(math.pi)  # along the arrow only
+            time.sleep(0.2)
+            d_after = demo.loop.latest.tick.d
+            assert d_after < d_before - 0.2
+            page.screenshot(path=str(tmp_path / "after-drag.png"))
+            assert demo.human.refused() == 0  # a real browser's drag is clean input
+        finally:
+            browser.close()
+    assert np.isfinite(d_after)

@@ -1,0 +1,590 @@
+"""The demo server, headless: a real `jssa-demo` process on free ports, driven over real sockets by
+a client that speaks viser's websocket protocol (app.probe), its recordings read back from disk.
+
+The control thread's deadlines are judged against the machine: a bare sleep loop runs in another
+process alongside, and a tick may only be late by more than one tick where that loop was stalled
+as well (a busy or paused machine, not the demo).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.inputs import (JUMP, NOT_FINITE, OFF_AREA, OFF_FLOOR, OUT_OF_REACH, TILTED, UNDER_FLOOR, HumanInput,
+                        yaw_quaternion)
+from app.probe import DemoClient
+from jssa.dynamics import TAU
+from jssa.geometry import DistanceModel
+from jssa.human import HumanPose, HumanShape, human_capsules, shoulder_world
+from jssa.recording import SCALAR_ENTITIES, read_scalars, recorded_entities
+from jssa.robot import RobotModel
+from jssa.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+PY = sys.executable
+FACING_ROBOT = yaw_quaternion(math.pi)
+D_MIN = 0.05
+
+
+def free_ports(n: int) -> list[int]:
+    socks = []
+    try:
+        for _ in range(n):
+            s = socket.socket()
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+class Demo:
+    """A `jssa-demo` subprocess; its output collected by a thread."""
+
+    def __init__(self, recordings: Path, *extra: str):
+        self.port, self.rerun_port, self.grpc_port = free_ports(3)
+        self.recordings = recordings
+        self.cmd = [PY, "-m", "app.main", "--port", str(self.port), "--rerun-port", str(self.rerun_port),
+                    "--rerun-grpc-port", str(self.grpc_port), "--recordings", str(recordings), *extra]
+        self.lines: list[str] = []
+        self.proc: subprocess.Popen | None = None
+        self.url = f"http://127.0.0.1:{self.port}"
+
+    def start(self, timeout: float = 60.0) -> "Demo":
+        self.proc = subprocess.Popen(self.cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        threading.Thread(target=self._read, daemon=True).start()
+        end = time.monotonic() + timeout
+        while not any("Ctrl-C to stop" in line for line in self.lines):
+            if self.proc.poll() is not None:
+                raise RuntimeError("jssa-demo exited at start:\n" + self.output)
+            if time.monotonic() > end:
+                raise TimeoutError("jssa-demo did not start:\n" + self.output)
+            time.sleep(0.05)
+        return self
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    @property
+    def output(self) -> str:
+        return "\n".join(self.lines)
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+
+
+# A bare sleep loop in its own process: the stalls of the machine itself (s, time.perf_counter,
+# which is CLOCK_MONOTONIC on Linux and so shared with the demo's process), and every 5 ms the
+# kernel's CPU pressure counter (/proc/pressure/cpu "some": the time in which a runnable task
+# had to wait for a CPU, us), when the kernel has one.
+SLEEPER = r"""
+import json, signal, sys, time
+stop = False
+def on_term(*_):
+    global stop
+    stop = True
+signal.signal(signal.SIGTERM, on_term)
+def pressure():
+    try:
+        with open("/proc/pressure/cpu") as f:
+            return int(f.readline().split("total=")[1])
+    except (OSError, IndexError, ValueError):
+        return None
+stalls, psi, last, next_psi = [], [], time.perf_counter(), 0.0
+print("ready", flush=True)
+while not stop:
+    time.sleep(0.001)
+    now = time.perf_counter()
+    if now - last > 0.003:
+        stalls.append((last + 0.001, now))
+    last = now
+    if now >= next_psi:
+        p = pressure()
+        if p is not None:
+            psi.append((now, p))
+        next_psi = now + 0.005
+print(json.dumps({"stalls": stalls, "psi": psi}), flush=True)
+"""
+
+
+class MachineLoad:
+    """What the machine did meanwhile: stalls of a bare sleep loop, CPU pressure samples."""
+
+    def __init__(self):
+        self.stalls: list[tuple[float, float]] = []
+        self.psi = np.zeros((0, 2))
+
+    def cpu_wait(self, lo: float, hi: float) -> float:
+        """Time (s) in which runnable tasks waited for a CPU around [lo, hi] (the samples that
+        bracket it); 0 without pressure information."""
+        if len(self.psi) < 2:
+            return 0.0
+        t, v = self.psi[:, 0], self.psi[:, 1]
+        i = max(0, int(np.searchsorted(t, lo, "right")) - 1)
+        j = min(len(t) - 1, int(np.searchsorted(t, hi, "left")))
+        return float(v[j] - v[i]) * 1e-6
+
+
+@contextmanager
+def machine_load():
+    """Yields a MachineLoad, filled on exit."""
+    proc = subprocess.Popen([PY, "-c", SLEEPER], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "ready"
+    load = MachineLoad()
+    try:
+        yield load
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        text, _ = proc.communicate(10)
+        data = json.loads(text.strip().splitlines()[-1])
+        load.stalls = [tuple(s) for s in data["stalls"]]
+        load.psi = np.array(data["psi"], dtype=float).reshape(-1, 2)
+
+
+def unexplained_misses(wake: np.ndarray, lateness: np.ndarray, load: MachineLoad, tau: float = TAU) -> np.ndarray:
+    """Indices of the ticks the control thread woke for more than one tick late although the
+    machine had time for it: no stall of the bare sleep loop overlaps [deadline - tau, wake-up],
+    and the CPUs were not so oversubscribed that tasks waited for them for that long."""
+    out = []
+    for i in np.flatnonzero(lateness > tau):
+        lo, hi = wake[i] - lateness[i] - tau, wake[i]
+        if any(a < hi and b > lo for a, b in load.stalls):
+            continue
+        if load.cpu_wait(lo + tau, hi) >= lateness[i] - tau:
+            continue
+        out.append(i)
+    return np.array(out, dtype=int)
+
+
+def loop_timing(rrd: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(wake-up times s, lateness s) of the ticks of a recording (the loop_clock timeline)."""
+    from rerun.chunk import RrdReader
+
+    wake, late = [], []
+    for chunk in RrdReader(str(rrd)).stream().to_chunks():
+        if str(chunk.entity_path) != "/plots/loop/lateness_ms":
+            continue
+        b = chunk.to_record_batch()
+        if "loop_clock" not in b.schema.names:  # the static series style
+            continue
+        wake.append(b.column("loop_clock").to_numpy(zero_copy_only=False).astype("timedelta64[ns]").astype(float) * 1e-9)
+        late.append(np.array([v[0] for v in b.column("Scalars:scalars").to_pylist()]) * 1e-3)
+    return np.concatenate(wake), np.concatenate(late)
+
+
+def static_distance(pose: HumanPose) -> float:
+    """The distance to the human if the arm stayed at home (m)."""
+    robot = RobotModel()
+    shape = HumanShape()
+    dm = DistanceModel(robot, shape.radii)
+    robot.forward(robot.home)
+    return dm.critical_pair(human_capsules(pose, shape), np.zeros((6, 2, 3))).distance
+
+
+def run(coro):
+    return asyncio.run(asyncio.wait_for(coro, 90))
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    d = Demo(tmp_path_factory.mktemp("recordings")).start()
+    try:
+        yield d
+    finally:
+        d.stop()
+
+
+async def client(demo: Demo) -> DemoClient:
+    return await DemoClient(demo.url).connect(timeout=20)
+
+
+async def reset(c: DemoClient) -> None:
+    await c.click("Reset")
+    await c.wait_for(lambda: c.human_xy()[0] == 2.0 and "playing" not in c.status()["human"], 5)
+
+
+# ---- the safety session ---------------------------------------------------------------------
+def test_drag_toward_robot_arm_keeps_distance_recorded_and_replayable(demo, tmp_path):
+    """Drag the human toward the robot: the safe control acts, the arm moves away, the distance
+    stays >= d_min and the loop keeps its deadlines; the recording holds the plots and its .toml
+    replays headless to the same minimum distance."""
+
+    async def session():
+        c = await client(demo)
+        await reset(c)
+        assert c.status()["safe control"] == "idle"
+        await c.click("Start recording")
+        await c.wait_for(lambda: c.markdown_containing("recording to"), 5)
+        target = 0.70
+        steps = np.linspace(2.0, target, 50)  # 1.3 m in 1.7 s, a brisk walk
+        await c.drag("/gizmo/body", [(x, 0.0, 0.0) for x in steps], wxyz=FACING_ROBOT)
+        await c.wait_for(lambda: abs(c.human_xy()[0] - target) < 1e-6, 5)
+        await asyncio.sleep(2.5)  # the human stands close; the arm keeps away
+        await c.click("Stop recording")
+        saved = await c.wait_for(lambda: c.markdown_containing("saved"), 10)
+        await c.close()
+        return saved[0]
+
+    with machine_load() as load:
+        message = run(session())
+    rrd = Path(re.search(r"saved `([^`]+\.rrd)`", message).group(1))
+    toml = rrd.with_suffix(".toml")
+    assert rrd.exists() and toml.exists()
+
+    entities = recorded_entities(rrd)
+    expected = set(SCALAR_ENTITIES) | {"/plots/d_min", "/plots/loop/period_ms", "/plots/loop/lateness_ms",
+                                       "/plots/loop/step_ms", "/plots/loop/overruns", "/world/robot/capsules",
+                                       "/world/human/capsules", "/world/critical_pair"}
+    assert expected <= entities, expected - entities
+    s = read_scalars(rrd)
+    ticks, d = s["/plots/distance"]
+    assert len(ticks) > 2.5 / TAU and np.all(np.diff(ticks) == 1)  # every tick, none dropped
+    active = s["/plots/active"][1]
+    assert active.any(), "the safe control never acted"
+    assert d.min() >= D_MIN, f"distance fell to {d.min():.3f} m < d_min"
+    # the arm moved away: at the end it is farther from the human than a still arm would be
+    still = static_distance(HumanPose(0.70, 0.0, math.pi))
+    assert still < D_MIN  # (a still arm would have broken the margin)
+    assert d[-60:].mean() > still + 0.1
+
+    # the loop: late by more than a tick only while the whole machine stalled too
+    wake, late = loop_timing(rrd)
+    assert len(wake) == len(ticks)
+    missed = unexplained_misses(wake, late, load)
+    assert missed.size == 0, (f"{missed.size} of {len(late)} ticks started more than a tick late while the machine "
+                              f"ran (lateness {np.round(late[missed] * 1e3, 1).tolist()} ms)")
+    print(f"control loop: {len(late)} ticks, lateness median {np.median(late) * 1e3:.2f} ms, max "
+          f"{late.max() * 1e3:.1f} ms, {np.sum(late > TAU)} late by more than a tick, all while the machine "
+          f"stalled ({len(load.stalls)} stalls) or its CPUs were oversubscribed")
+
+    # the human motion replays headless to the same distances
+    out = tmp_path / "replay.json"
+    r = subprocess.run([PY, "-m", "jssa.cli", "run", str(toml), "--json", str(out)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    m = json.loads(out.read_text())
+    assert m["min_distance"] >= D_MIN
+    assert abs(m["min_distance"] - d.min()) < 0.01
+    assert m["ticks"] == len(ticks)
+    sc = load_scenario(toml)
+    assert sc.human_pose(sc.duration).x == pytest.approx(0.70)
+
+
+# ---- the safety parameters from the GUI -----------------------------------------------------
+def test_gui_parameters_applied_or_refused_with_reason(demo):
+    async def session():
+        c = await client(demo)
+        await reset(c)
+        await c.set_value("lambda1", 2.5)
+        await c.wait_for(lambda: "lambda1 2.5," in c.status()["applied"], 5)
+        assert c.markdown_containing("applied: jssa, lambda1 = 2.5 s")
+
+        # complex roots: refused with the reason, nothing applied, the field put back
+        await c.set_value("lambda2", 5.0)
+        msg = await c.wait_for(lambda: c.markdown_containing("refused: lambda2"), 5)
+        assert "complex" in msg[0] and "lambda2 = 5" in msg[0]
+        uuid = c.widget("lambda2")["uuid"]
+        await c.wait_for(lambda: c.values[uuid] == 1.0, 5)
+        assert "lambda2 1," in c.status()["applied"]
+
+        await c.set_value("d_min", float("nan"))
+        await c.wait_for(lambda: c.markdown_containing("refused: d_min = nan"), 5)
+        await c.set_value("d_min", -0.1)
+        await c.wait_for(lambda: c.markdown_containing("refused: d_min = -0.1"), 5)
+        await c.set_value("algorithm", "magic")
+        await c.wait_for(lambda: c.markdown_containing("unknown algorithm 'magic'"), 5)
+        assert c.status()["applied"].startswith("jssa, lambda1 2.5, lambda2 1, d_min 0.05")
+
+        await c.set_value("algorithm", "ssa")
+        await c.wait_for(lambda: c.status()["applied"].startswith("ssa,"), 5)
+        await c.set_value("algorithm", "jssa")
+        await c.set_value("lambda1", 3.0)
+        await c.wait_for(lambda: c.status()["applied"].startswith("jssa, lambda1 3,"), 5)
+        assert c.status()["loop"] == "running"
+        await c.close()
+
+    run(session())
+
+
+# ---- bad client input -----------------------------------------------------------------------
+def test_bad_input_refused_or_clamped_loop_alive(demo):
+    async def session():
+        c = await client(demo)
+        await reset(c)
+        ticks0 = c.number("ticks")
+        await c.move("/gizmo/body", (float("nan"), 0.0, 0.0), FACING_ROBOT)
+        await c.move("/gizmo/body", (1.0, float("inf"), 0.0), FACING_ROBOT)
+        await c.move("/gizmo/body", (2.0, 0.0, 0.0), (float("nan"), 0.0, 0.0, 1.0))
+        await c.move("/gizmo/body", (-3.0, 0.0, 0.0), FACING_ROBOT)  # 5 m in one message
+        await c.wait_for(lambda: f"{JUMP} 1" in c.status()["refused input"], 5)
+        assert f"{NOT_FINITE} 3" in c.status()["refused input"]
+        assert c.human_xy() == (2.0, 0.0, 180.0)  # unchanged
+        # the gizmo of every tab is put back where the human is
+        await c.wait_for(lambda: c.positions.get("/gizmo/body") == (2.0, 0.0, 0.0), 5)
+
+        # lifted and tilted: projected to the floor, heading kept
+        tilted = (math.cos(0.3), math.sin(0.3), 0.0, 0.0)  # rolled about x
+        await c.move("/gizmo/body", (1.8, 0.2, 0.5), tilted)
+        await c.wait_for(lambda: f"{OFF_FLOOR} 1" in c.status()["refused input"], 5)
+        assert f"{TILTED} 1" in c.status()["refused input"]
+        x, y, heading = c.human_xy()
+        assert (x, y) == (1.8, 0.2) and abs(heading) < 1e-6
+        await c.wait_for(lambda: c.positions.get("/gizmo/body") == (1.8, 0.2, 0.0), 5)
+
+        # the hand: beyond reach and under the floor are clamped
+        await c.move("/gizmo/hand", (2.6, -0.2, 1.44))  # 0.82 m from the shoulder: beyond reach
+        await c.wait_for(lambda: f"{OUT_OF_REACH} 1" in c.status()["refused input"], 5)
+        hand = np.array([float(v) for v in re.findall(r"-?[\d.]+", c.status()["hand"])])
+        shoulder = shoulder_world(HumanPose(1.8, 0.2, 0.0), HumanShape())
+        assert np.linalg.norm(hand - shoulder) == pytest.approx(HumanShape().reach, abs=2e-3)
+        assert c.status()["loop"] == "running"
+        assert c.number("ticks") > ticks0  # the loop kept ticking
+        await c.close()
+
+    run(session())
+
+
+# ---- several tabs ---------------------------------------------------------------------------
+def test_tabs_share_one_world_and_a_dropped_drag_leaves_it_consistent(demo):
+    async def session():
+        a = await client(demo)
+        b = await client(demo)
+        await reset(a)
+        await b.drag("/gizmo/body", [(2.0 - 0.02 * i, 0.02 * i, 0.0) for i in range(1, 11)], wxyz=FACING_ROBOT)
+        await a.wait_for(lambda: a.human_xy()[:2] == (1.8, 0.2), 5)
+        # b starts another drag and vanishes in the middle of it
+        from viser import _messages as M
+
+        await b.send(M.TransformControlsDragStartMessage("/gizmo/body"))
+        await b.move("/gizmo/body", (1.7, 0.3, 0.0), FACING_ROBOT)
+        await b.ws.close()
+        await a.wait_for(lambda: a.human_xy()[:2] == (1.7, 0.3), 5)
+        # the world is not stuck in b's drag: reset moves the human and every gizmo back
+        await reset(a)
+        await a.wait_for(lambda: a.positions.get("/gizmo/body") == (2.0, 0.0, 0.0), 5)
+        await a.drag("/gizmo/body", [(1.9, 0.0, 0.0)], wxyz=FACING_ROBOT)
+        await a.wait_for(lambda: a.human_xy()[:2] == (1.9, 0.0), 5)
+        await a.close()
+
+    run(session())
+
+
+# ---- scenarios and tasks --------------------------------------------------------------------
+def test_play_scenario_then_drag_takes_over_and_tasks(demo):
+    async def session():
+        c = await client(demo)
+        await reset(c)
+        await c.set_value("shipped", "pick_place")
+        await c.click("Play")
+        await c.wait_for(lambda: "(playing)" in c.status()["human"], 5)
+        await c.wait_for(lambda: "/obstacles/1" in c.scene_nodes, 5)  # the work table
+        y0 = c.human_xy()[1]
+        await c.wait_for(lambda: c.human_xy()[1] > y0 + 0.1, 5)  # walking along +y
+        assert "task pick-and-place" in c.status()["applied"]
+        x, y, _ = c.human_xy()
+        await c.drag("/gizmo/body", [(x, y, 0.0), (x + 0.1, y, 0.0)], wxyz=FACING_ROBOT)
+        await c.wait_for(lambda: "(playing)" not in c.status()["human"], 5)
+        y1 = c.human_xy()[1]
+        await asyncio.sleep(0.5)
+        assert c.human_xy()[1] == y1  # the path no longer moves it
+
+        await c.set_value("task", "handover")
+        await c.wait_for(lambda: "task handover" in c.status()["applied"], 5)
+        assert c.status()["hand"] != "-"  # the hand is held out for the tool
+        await c.set_value("task", "home")
+        await c.wait_for(lambda: "task home" in c.status()["applied"], 5)
+
+        await c.click("Pause")
+        await c.wait_for(lambda: c.status()["loop"] == "paused", 5)
+        t = c.number("ticks")
+        await asyncio.sleep(0.4)
+        assert c.number("ticks") == t
+        await c.click("Resume")
+        await c.wait_for(lambda: c.status()["loop"] == "running" and c.number("ticks") > t, 5)
+        await c.close()
+
+    run(session())
+
+
+# ---- start and stop -------------------------------------------------------------------------
+def test_sigterm_stops_within_a_second_and_closes_the_recording(tmp_path):
+    """Started from a scenario (its cell and path) and recording from the start; a drag takes
+    over the path; SIGTERM ends it within a second with the recording closed and readable."""
+    demo = Demo(tmp_path, "--scenario", "pick_place", "--record", "--no-rerun").start()
+    try:
+        async def ticking():
+            c = await client(demo)
+            assert "(playing)" in c.status()["human"] and "task pick-and-place" in c.status()["applied"]
+            x, y, _ = c.human_xy()
+            await c.drag("/gizmo/body", [(x + (1.5 - x) * i / 20, y * (1 - i / 20), 0.0) for i in range(1, 21)],
+                         wxyz=FACING_ROBOT)
+            await c.wait_for(lambda: c.human_xy()[:2] == (1.5, 0.0), 5)
+            await c.wait_for(lambda: c.number("ticks") > 300, 10)
+            await c.close()
+
+        run(ticking())
+        demo.proc.send_signal(signal.SIGTERM)
+        demo.proc.wait(timeout=1.0)
+        time.sleep(0.1)  # the reader thread collects the last lines
+    finally:
+        demo.stop()
+    assert demo.proc.returncode == 0, demo.output
+    rrds = list(tmp_path.glob("*.rrd"))
+    assert len(rrds) == 1
+    rrd = rrds[0]
+    assert f"rerun {rrd}" in demo.output  # how to open it
+    ticks, d = read_scalars(rrd)["/plots/distance"]
+    assert len(ticks) > 300
+    sc = load_scenario(rrd.with_suffix(".toml"))
+    end = sc.human_pose(sc.duration)
+    assert (end.x, end.y) == pytest.approx((1.5, 0.0))
+    assert sc.task == "waypoints" and len(sc.obstacles) == 1  # the cell of the scenario, its table
+
+
+def test_port_taken_exits_with_a_clear_error(tmp_path):
+    for flag in ("--port", "--rerun-port", "--rerun-grpc-port"):
+        with socket.socket() as busy:
+            busy.bind(("0.0.0.0", 0))
+            busy.listen()
+            port = busy.getsockname()[1]
+            demo = Demo(tmp_path)
+            cmd = [a for a in demo.cmd]
+            cmd[cmd.index(flag) + 1] = str(port)
+            r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, r.stdout + r.stderr
+        assert re.search(rf"port {port} .*not available", r.stderr), r.stderr
+        assert "Traceback" not in r.stderr
+
+
+def test_other_interface_warns(tmp_path):
+    with socket.socket() as busy:
+        busy.bind(("0.0.0.0", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        r = subprocess.run([PY, "-m", "app.main", "--host", "0.0.0.0", "--port", str(port), "--no-rerun",
+                            "--recordings", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert "WARNING: serving on 0.0.0.0" in r.stderr and "steer the robot" in r.stderr
+    assert r.returncode == 2
+
+
+def test_viser_moving_to_another_port_is_detected(monkeypatch, tmp_path):
+    """viser takes the next port when the asked one is busy; the demo notices and refuses to
+    serve on a surprise address (the pre-check is bypassed to reach this path)."""
+    import app.server as server_mod
+    from app.server import DemoApp, DemoConfig
+    from app.streaming import PortTaken
+
+    monkeypatch.setattr(server_mod, "check_port_free", lambda *a, **k: None)
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        app = DemoApp(DemoConfig(port=port, rerun=False, recordings_dir=tmp_path))
+        with pytest.raises(PortTaken, match=rf"port {port} .* taken \(viser would have served on \d+"):
+            app.start()
+        app.shutdown()
+
+
+# ---- the control thread, in process ---------------------------------------------------------
+def test_tick_exception_stops_the_arm_with_bounded_jerk_and_reset_resumes():
+    from app.control import ControlLoop, FaultEvent, TickRecord
+    from app.world import PickPlace, build_controller, default_scenario, give_task
+    from jssa.safety import IndexParams
+
+    sc = default_scenario()
+    ctrl = build_controller(sc, "jssa", IndexParams())
+    pick = PickPlace.load()
+    give_task(ctrl, "waypoints", pick)  # keep the arm moving
+    human = HumanInput(HumanShape(), sc.human_pose(0.0))
+    records, faults = [], []
+
+    def sink(item):
+        (faults if isinstance(item, FaultEvent) else records).append(item)
+
+    loop = ControlLoop(ctrl, human, sink, task="waypoints")
+    real_filter = ctrl.filter
+    calls = {"n": 0}
+
+    def failing_once(*args):
+        calls["n"] += 1
+        if calls["n"] == 100:
+            raise FloatingPointError("injected fault")
+        return real_filter(*args)
+
+    ctrl.filter = failing_once
+    loop.start()
+    try:
+        deadline = time.monotonic() + 20
+        while not faults and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert faults and "injected fault" in faults[0].message
+        n0 = len(records)
+        while time.monotonic() < deadline:  # the arm comes to rest
+            time.sleep(0.05)
+            if len(records) > n0 + 10 and np.all(np.abs(records[-1].tick.dq) < 1e-6):
+                break
+        after = records[n0:]
+        assert np.all(np.abs(records[-1].tick.dq) < 1e-6), "the arm did not stop"
+        moving = np.max(np.abs(after[0].tick.dq))
+        assert moving > 0.05  # it was moving when the fault hit
+        jerk = np.array([r.tick.u for r in after])
+        assert np.all(np.abs(jerk) <= ctrl.robot.limits.jerk * (1 + 1e-9))
+        st = loop.stats()
+        assert loop.alive and "injected fault" in st.error and st.state.startswith("fault")
+        q_rest = records[-1].tick.q.copy()
+        time.sleep(0.3)
+        assert np.allclose(records[-1].tick.q, q_rest)  # held: the task does not restart by itself
+
+        fut = loop.submit(lambda lp: lp.reset(lambda c, t: give_task(c, t, pick)))
+        fut.result(2)
+        assert loop.stats().error is None and loop.state == "running"
+        time.sleep(0.5)
+        assert np.max(np.abs(records[-1].tick.dq)) > 0  # the pick-and-place goes on
+        assert isinstance(records[-1], TickRecord)
+    finally:
+        assert loop.stop(2.0)
+
+
+# ---- the input checks, in process -----------------------------------------------------------
+def test_human_input_checks():
+    shape = HumanShape()
+    h = HumanInput(shape, HumanPose(2.0, 0.0, math.pi))
+    v = h.move_body((9.0, -9.0, 0.0), yaw_quaternion(0.0))
+    assert not v.accepted and v.reasons == (JUMP,)
+    v = h.move_body((2.5, 0.0, -0.3), yaw_quaternion(0.5))
+    assert v.accepted and v.corrected and OFF_FLOOR in v.reasons
+    assert (h.pose().x, h.pose().y) == (2.5, 0.0) and h.pose().yaw == pytest.approx(0.5)
+    for _ in range(3):  # walk to the edge of the floor and past it
+        h.move_body((h.pose().x + 0.8, 0.0, 0.0), yaw_quaternion(0.5))
+    assert h.pose().x == 4.0 and OFF_AREA in h.count_summary()
+    h.reset(HumanPose(1.0, 0.0, math.pi))
+    v = h.move_hand((0.95, 0.26, -0.1))
+    assert v.accepted and UNDER_FLOOR in v.reasons and h.pose().right_hand[2] >= shape.radii[2]
+    # the hand walks with the body
+    hand0 = h.pose().right_hand.copy()
+    h.move_body((1.3, 0.0, 0.0), yaw_quaternion(math.pi))
+    assert h.pose().right_hand == pytest.approx(hand0 + np.array([0.3, 0.0, 0.0]))
