@@ -33,7 +33,7 @@ from jssa.human import HumanPose
 from jssa.safety import IndexParams
 
 from .inputs import HumanInput
-from .world import HoldTask
+from jssa.tasks import HoldTask
 
 STOP_TIME_LIMIT = 0.5
 """At shutdown, the longest the loop keeps ticking to bring the arm to rest (s)."""

@@ -30,7 +30,7 @@ import rerun as rr
 
 from jssa.dynamics import TAU
 from jssa.human import RIGHT_ARM, HumanShape, body_rotation
-from jssa.recording import blueprint, log_scene, log_static_scene
+from jssa.recording import blueprint, log_scene, log_static_scene, tick_scalars
 from jssa.robot import RobotModel
 from jssa.scenario import Scenario, dump_scenario
 
@@ -106,25 +106,13 @@ the tick (time.perf_counter, s), to line a tick up with other clocks of the mach
 def tick_values(r: TickRecord) -> dict[str, float]:
     """The scalar series of one tick: the entities of jssa.recording (TickLogger's values, in
     the same units) and the loop's timing (ms)."""
-    t = r.tick
-    jerk = np.degrees(t.u)
-    out = {
-        "/plots/distance": t.d,
-        "/plots/d_min": r.params.d_min,
-        "/plots/velocity": t.d_dot,
-        "/plots/acceleration": t.d_ddot,
-        "/plots/critical_link/robot": float(t.pair.robot_link),
-        "/plots/critical_link/human": float(t.pair.agent_id),
-        "/plots/active": 1.0 if t.active else 0.0,
-        "/plots/phi": t.phi,
+    return {
+        **tick_scalars(r.tick, r.params.d_min),
         "/plots/loop/period_ms": r.period * 1e3,
         "/plots/loop/lateness_ms": r.lateness * 1e3,
         "/plots/loop/step_ms": r.step * 1e3,
         "/plots/loop/overruns": float(r.overruns),
     }
-    for i in range(len(jerk)):
-        out[f"/plots/jerk/j{i + 1}"] = float(jerk[i])
-    return out
 
 
 class RerunStream:
@@ -485,7 +473,7 @@ def session_scenario_text(rc: Recording, path: np.ndarray, hand: np.ndarray | No
     info = rc.info
     p = info.params
     safety = {"algorithm": info.algorithm, "lambda1": float(p.lambda1), "lambda2": float(p.lambda2),
-              "d_min": float(p.d_min), "eta": float(p.eta)}
+              "d_min": float(p.d_min), "eta": float(p.eta), "kappa": float(p.kappa)}
     if not math.isclose(info.host_delay, 0.1):
         safety["host_delay"] = float(info.host_delay)
     task = info.task if info.task in ("home", "waypoints", "handover") else "home"

@@ -12,12 +12,10 @@ import numpy as np
 
 from jssa.controller import Controller
 from jssa.human import HumanPose
-from jssa.jpc import Plan
 from jssa.robot import RobotModel
 from jssa.safety import IndexParams
 from jssa.scenario import SCENARIOS, Scenario, load_scenario
 from jssa.simulation import controller_for
-from jssa.tasks import Task
 
 ALGORITHMS = ("jssa", "ssa", "none")
 
@@ -89,16 +87,6 @@ def build_controller(scenario: Scenario, algorithm: str, params: IndexParams, ro
     pinocchio Data), so a build in a GUI thread never touches the running controller's model."""
     return controller_for(scenario, robot or RobotModel(), algorithm, params,
                           host_delay=scenario.safety.get("host_delay", 0.1))
-
-
-class HoldTask(Task):
-    """Stay where the arm comes to rest: never plans. Used after a fault and at shutdown, so the
-    host does not send the arm anywhere after the jerk-bounded stop."""
-
-    name = "hold"
-
-    def plan(self, x, hand) -> Plan | None:
-        return None
 
 
 def give_task(controller: Controller, task: str, pick_place: PickPlace) -> None:

@@ -30,6 +30,7 @@ def _run(args) -> int:
         lambda1=args.lambda1 if args.lambda1 is not None else s.get("lambda1", 3.0),
         lambda2=args.lambda2 if args.lambda2 is not None else s.get("lambda2", 1.0),
         eta=args.eta if args.eta is not None else s.get("eta", IndexParams.eta),
+        kappa=args.kappa if args.kappa is not None else s.get("kappa", IndexParams.kappa),
     )
     from .simulation import run_scenario
 
@@ -130,6 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--lambda2", type=float, default=None, help="lambda2 of the index (6) (default 1)")
     run.add_argument("--dmin", type=float, default=None, help="safety margin d_min in m (default 0.05)")
     run.add_argument("--eta", type=float, default=None, help="required fall rate of phi while phi > 0 (default 0.5 /s)")
+    run.add_argument("--kappa", type=float, default=None, help="relative fall rate of phi while phi > 0 (default 0 /s)")
     run.add_argument("--record", metavar="PATH.rrd", default=None, help="write a rerun recording")
     run.add_argument("--json", metavar="PATH", default=None, help="write the metrics as JSON")
     run.set_defaults(func=_run)

@@ -105,13 +105,14 @@ the one that matters; it falls to 0 at a singular direction, hence `min_gain`).
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
 from .dynamics import TAU
 from .human import HUMAN_CAPSULE_NAMES, HumanShape
-from .robot import RobotModel
+from .robot import Limits, RobotModel
 from .safety import IndexParams, _within_joint_limits, admissible_jerk, check_lambdas, distance_derivatives, safety_index
 
 BATCH = 256
@@ -134,7 +135,8 @@ class Workspace:
     human_speed_max: bound of the human point speed (m/s), 1.6 = ISO 13855 walking speed.
     d_max: largest surface distance of a boundary state (m); d_min comes from the IndexParams.
     offset_radius: length bound of the seed offset around the capsule axis (m).
-    min_gain: reject kinematic states whose worst-case jerk gain G(x) is below this (m/s^3).
+    min_gain: reject kinematic states whose worst-case jerk gain G(x) is below this (m/s^3);
+        None keeps them all (G < 0 happens: a joint that must brake may leave no jerk that helps).
     tau: sample time of the next-acceleration box of U (s).
     require_critical: reject a placement where another robot capsule is closer to H.
     """
@@ -145,7 +147,7 @@ class Workspace:
     human_speed_max: float = 1.6
     d_max: float = 1.5
     offset_radius: float = 0.5
-    min_gain: float = 0.0
+    min_gain: float | None = None
     tau: float = TAU
     require_critical: bool = True
 
@@ -161,9 +163,14 @@ class Workspace:
         return np.array(out, dtype=int)
 
 
+_MOBILE: "weakref.WeakKeyDictionary[RobotModel, list[int]]" = weakref.WeakKeyDictionary()
+
+
 def mobile_capsules(robot: RobotModel, probes: int = 8) -> list[int]:
-    """Indices of the robot capsules with a point that moves (a non-zero Jacobian) at some probe
-    configuration. On this arm: all but the base, whose axis is the J1 axis."""
+    """Indices of the robot capsules with an axis point that moves (a non-zero Jacobian) at some
+    probe configuration. On this arm: all but the base, whose axis is the J1 axis."""
+    if robot in _MOBILE:
+        return list(_MOBILE[robot])
     rng = np.random.default_rng(0)
     out = []
     z = np.zeros(robot.nq)
@@ -172,17 +179,64 @@ def mobile_capsules(robot: RobotModel, probes: int = 8) -> list[int]:
         for _ in range(probes):
             q = rng.uniform(robot.limits.lower, robot.limits.upper)
             for s in (0.0, 0.5, 1.0):
-                # a point a little off the axis moves if the link moves at all; the axis itself
-                # is what the critical point lies on
                 pk = robot.point_kinematics(q, z, z, j, a + s * (b - a))
                 if np.max(np.abs(pk.J)) > 1e-9:
                     moving = True
         if moving:
             out.append(i)
-    return out
+    _MOBILE[robot] = out
+    return list(out)
 
 
 # ---- the kinematic draws (lambda-independent) ------------------------------------------------------
+def _viable(limits: Limits, q, dq, ddq, tau: float) -> np.ndarray:
+    """Elementwise: does U contain a jerk after which the joint can still brake before its
+    position limits and within its speed limit? admissible_jerk and the check it bisects on are
+    elementwise, so they take a whole batch at once, with `limits` arrays of the same shape
+    (tests check that this equals the per-state call)."""
+    lo, hi = admissible_jerk(ddq, limits, tau, q, dq)
+    return (_within_joint_limits(q, dq, ddq, lo, limits, tau, 0.0)
+            & _within_joint_limits(q, dq, ddq, hi, limits, tau, 0.0))
+
+
+def _limits_at(limits: Limits, shape, mask=None) -> Limits:
+    """The joint limits broadcast to `shape` (n, 6), or their entries at `mask`."""
+    parts = [np.broadcast_to(getattr(limits, f), shape) for f in ("lower", "upper", "velocity", "acceleration", "jerk")]
+    if mask is not None:
+        parts = [p[mask] for p in parts]
+    return Limits(*parts)
+
+
+def draw_viable_joint_states(robot: RobotModel, n: int, rng: np.random.Generator, ws: Workspace,
+                             max_rounds: int = 500) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q, dq, ddq), each (n, 6): uniform in the joint range, +-speed_fraction v_max and
+    +-acc_fraction a_max, conditioned on joint-limit viability (`_viable`). Viability is joint by
+    joint, so redrawing only the (q_i, dq_i, ddq_i) triples that fail gives exactly the uniform
+    distribution on the viable part of the box, without the ~1 % acceptance of whole-state
+    rejection at full speed. Triples still not viable after max_rounds stay (and are rejected)."""
+    lim = robot.limits
+    shape = (n, robot.nq)
+    full = _limits_at(lim, shape)
+    vmax = ws.speed_fraction * full.velocity
+    amax = ws.acc_fraction * full.acceleration
+    q = rng.uniform(full.lower, full.upper)
+    dq = rng.uniform(-1.0, 1.0, size=shape) * vmax
+    ddq = rng.uniform(-1.0, 1.0, size=shape) * amax
+    bad = ~_viable(full, q, dq, ddq, ws.tau)
+    for _ in range(max_rounds):
+        m = int(bad.sum())
+        if m == 0:
+            break
+        sub = _limits_at(lim, shape, bad)
+        qb = rng.uniform(sub.lower, sub.upper)
+        dqb = rng.uniform(-1.0, 1.0, size=m) * vmax[bad]
+        ddqb = rng.uniform(-1.0, 1.0, size=m) * amax[bad]
+        q[bad], dq[bad], ddq[bad] = qb, dqb, ddqb
+        still = ~_viable(sub, qb, dqb, ddqb, ws.tau)
+        bad[bad] = still
+    return q, dq, ddq
+
+
 @dataclass
 class KinematicStates:
     """Lambda-independent part of a batch of boundary candidates (arrays over the samples)."""
@@ -191,20 +245,21 @@ class KinematicStates:
     dq: np.ndarray           # (n, 6) rad/s
     ddq: np.ndarray          # (n, 6) rad/s^2
     capsule: np.ndarray      # (n,) index into robot.capsules
-    agent: np.ndarray        # (n,) index into the human capsules (radius)
+    agent: np.ndarray        # (n,) index into the human capsules (gives the radius)
     p_M: np.ndarray          # (n, 3) m, critical robot point on the capsule axis
-    point_in_joint: np.ndarray  # (n, 3)
+    point_in_joint: np.ndarray  # (n, 3) M in its joint's frame
     e: np.ndarray            # (n, 3) unit normal from H to M
-    v_M: np.ndarray          # (n, 3)
-    a_M: np.ndarray          # (n, 3)
-    J: np.ndarray            # (n, 3, 6)
-    drift: np.ndarray        # (n, 3)
-    v_H: np.ndarray          # (n, 3)
-    radius_sum: np.ndarray   # (n,)
-    lo: np.ndarray           # (n, 6) U
+    v_M: np.ndarray          # (n, 3) m/s
+    a_M: np.ndarray          # (n, 3) m/s^2
+    J: np.ndarray            # (n, 3, 6) m/rad
+    drift: np.ndarray        # (n, 3) m/s^3
+    v_H: np.ndarray          # (n, 3) m/s
+    radius_sum: np.ndarray   # (n,) m
+    segments: np.ndarray     # (n, n_capsules, 2, 3) every robot capsule axis, world (m)
+    lo: np.ndarray           # (n, 6) U = [lo, hi] (rad/s^3)
     hi: np.ndarray           # (n, 6)
     gain: np.ndarray         # (n,) G = max_{u in U} e'J u (m/s^3)
-    root_pick: np.ndarray    # (n,) uniform, picks one of two roots
+    root_pick: np.ndarray    # (n,) uniform on [0, 1): picks one of two roots
     ok: np.ndarray           # (n,) bool, passed the lambda-independent checks
     reason: np.ndarray       # (n,) str, why not ('' if ok)
 
@@ -227,24 +282,24 @@ def _unit_vectors(rng: np.random.Generator, n: int) -> np.ndarray:
     return v / nrm
 
 
-def _closest_on_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _closest_on_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Closest points of segments [a, b] to points p (broadcasting over leading axes, last axis 3)."""
     ab = b - a
-    L2 = float(ab @ ab)
-    s = 0.0 if L2 < 1e-24 else float(np.clip((p - a) @ ab / L2, 0.0, 1.0))
-    return a + s * ab
+    L2 = np.einsum("...i,...i->...", ab, ab)
+    s = np.einsum("...i,...i->...", p - a, ab) / np.where(L2 < 1e-24, 1.0, L2)
+    s = np.clip(np.where(L2 < 1e-24, 0.0, s), 0.0, 1.0)
+    return a + s[..., None] * ab
 
 
 def draw_kinematic_states(robot: RobotModel, n: int, rng: np.random.Generator, ws: Workspace) -> KinematicStates:
-    """n lambda-independent candidates (step 1 of the module docstring). The generator is consumed
-    by a fixed number of draws per call, independent of what is rejected."""
+    """n lambda-independent candidates (step 1 of the module docstring). What is drawn from the
+    generator depends on the draws alone, never on lambdas or placements."""
     lim = robot.limits
     nq = robot.nq
     caps = ws.capsule_indices(robot)
     radii = HumanShape().radii
     # every random number first, in a fixed order
-    q = rng.uniform(lim.lower, lim.upper, size=(n, nq))
-    dq = rng.uniform(-1.0, 1.0, size=(n, nq)) * ws.speed_fraction * lim.velocity
-    ddq = rng.uniform(-1.0, 1.0, size=(n, nq)) * ws.acc_fraction * lim.acceleration
+    q, dq, ddq = draw_viable_joint_states(robot, n, rng, ws)
     capsule = caps[rng.integers(0, len(caps), size=n)]
     s_axis = rng.uniform(0.0, 1.0, size=n)
     offset = _unit_vectors(rng, n) * rng.uniform(0.0, ws.offset_radius, size=(n, 1))
@@ -252,35 +307,21 @@ def draw_kinematic_states(robot: RobotModel, n: int, rng: np.random.Generator, w
     v_H = _unit_vectors(rng, n) * rng.uniform(0.0, ws.human_speed_max, size=(n, 1))
     root_pick = rng.uniform(0.0, 1.0, size=n)
 
-    p_M = np.zeros((n, 3))
-    pij = np.zeros((n, 3))
-    e = np.zeros((n, 3))
-    v_M = np.zeros((n, 3))
-    a_M = np.zeros((n, 3))
+    nc = len(robot.capsules)
+    segments = np.zeros((n, nc, 2, 3))
+    p_M, pij, e = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+    v_M, a_M, drift = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
     J = np.zeros((n, 3, nq))
-    drift = np.zeros((n, 3))
-    lo = np.zeros((n, nq))
-    hi = np.zeros((n, nq))
-    gain = np.zeros(n)
-    radius_sum = np.zeros(n)
     ok = np.ones(n, dtype=bool)
     reason = np.full(n, "", dtype=object)
+    cap_r = np.array([c.radius for c in robot.capsules])
+    radius_sum = cap_r[capsule] + radii[agent]
     for k in range(n):
         ci = int(capsule[k])
-        cap = robot.capsules[ci]
-        radius_sum[k] = cap.radius + radii[agent[k]]
-        lo_k, hi_k = admissible_jerk(ddq[k], lim, ws.tau, q[k], dq[k])
-        lo[k], hi[k] = lo_k, hi_k
-        if not (_within_joint_limits(q[k], dq[k], ddq[k], lo_k, lim, ws.tau, 0.0).all()
-                and _within_joint_limits(q[k], dq[k], ddq[k], hi_k, lim, ws.tau, 0.0).all()):
-            ok[k], reason[k] = False, "joint limits: cannot brake"
-            continue
-        robot.forward(q[k])
-        joint = robot.capsule_joint[ci]
-        Mj = robot.data.oMi[joint]
-        a_w, b_w = Mj.act(robot.capsule_in_joint[ci][0]), Mj.act(robot.capsule_in_joint[ci][1])
+        segments[k] = robot.capsule_segments(q[k])
+        a_w, b_w = segments[k, ci]
         seed = a_w + s_axis[k] * (b_w - a_w) + offset[k]
-        M = _closest_on_segment(seed, a_w, b_w)
+        M = _closest_on_segments(seed, a_w, b_w)
         n_vec = M - seed
         nrm = float(np.linalg.norm(n_vec))
         if nrm < 1e-9:
@@ -288,15 +329,23 @@ def draw_kinematic_states(robot: RobotModel, n: int, rng: np.random.Generator, w
             continue
         e[k] = n_vec / nrm
         p_M[k] = M
-        pij[k] = Mj.actInv(M)
+        joint = robot.capsule_joint[ci]
+        pij[k] = robot.data.oMi[joint].actInv(M)
         pk = robot.point_kinematics(q[k], dq[k], ddq[k], joint, pij[k])
         v_M[k], a_M[k], J[k], drift[k] = pk.v, pk.a, pk.J, pk.drift
-        g = J[k].T @ e[k]
-        gain[k] = float(np.sum(np.maximum(g * hi_k, g * lo_k)))
-        if gain[k] < ws.min_gain:
-            ok[k], reason[k] = False, "gain below min_gain"
+    lo, hi = admissible_jerk(ddq, lim, ws.tau, q, dq)
+    viable = (_within_joint_limits(q, dq, ddq, lo, lim, ws.tau, 0.0)
+              & _within_joint_limits(q, dq, ddq, hi, lim, ws.tau, 0.0)).all(axis=1)
+    reason[ok & ~viable] = "joint limits: cannot brake"
+    ok &= viable
+    g = np.einsum("nij,ni->nj", J, e)
+    gain = np.sum(np.maximum(g * hi, g * lo), axis=1)
+    if ws.min_gain is not None:
+        low = ok & (gain < ws.min_gain)
+        reason[low] = "gain below min_gain"
+        ok &= ~low
     return KinematicStates(q, dq, ddq, capsule, agent, p_M, pij, e, v_M, a_M, J, drift, v_H, radius_sum,
-                           lo, hi, gain, root_pick, ok, reason)
+                           segments, lo, hi, gain, root_pick, ok, reason)
 
 
 class KinematicPool:
@@ -322,12 +371,12 @@ class BoundaryStates:
     """Boundary states (phi = 0) and what `phi_dot_min` needs; arrays over the samples."""
 
     kin: KinematicStates
-    p_H: np.ndarray          # (n, 3) human point (on a capsule axis)
-    rho: np.ndarray          # (n,) centre-line distance
-    d: np.ndarray            # (n,) surface distance
-    d_dot: np.ndarray
-    d_ddot: np.ndarray
-    phi: np.ndarray          # (n,) the index (6) at the state: |phi| < PHI_TOL
+    p_H: np.ndarray          # (n, 3) human point (on a human capsule axis), m
+    rho: np.ndarray          # (n,) centre-line distance |M - H|, m
+    d: np.ndarray            # (n,) surface distance rho - r, m (from distance_derivatives)
+    d_dot: np.ndarray        # m/s
+    d_ddot: np.ndarray       # m/s^2
+    phi: np.ndarray          # (n,) the index (6) at the state (safety_index): |phi| < PHI_TOL
     params: IndexParams
     draws: int = 0           # kinematic states drawn to get these
     rejected: dict = field(default_factory=dict)  # reason -> count
@@ -337,81 +386,68 @@ class BoundaryStates:
 
     @property
     def delta(self) -> np.ndarray:
-        """(n, 9) relative state [M - H, v_M - v_H, a_M]."""
+        """(n, 9) relative state [M - H, v_M - v_H, a_M] (eq. 9 at time k, a_H = 0)."""
         k = self.kin
         return np.concatenate([k.p_M - self.p_H, k.v_M - k.v_H, k.a_M], axis=1)
 
 
-def _phi_along_ray(rho, r, w_dot, s2, e_da, p: IndexParams):
-    """phi and d phi / d rho on the ray, d-dot = w_dot fixed, d-ddot = s2 / rho + e_da."""
-    d = rho - r
-    phi = p.d_min ** 2 - d * d - p.lambda1 * w_dot - p.lambda2 * (s2 / rho + e_da)
-    dphi = -2.0 * d + p.lambda2 * s2 / (rho * rho)
-    return phi, dphi
-
-
 def place_on_boundary(kin: KinematicStates, params: IndexParams, ws: Workspace, robot: RobotModel):
-    """Step 2 of the module docstring for every candidate. Returns (mask, p_H, rho, reasons)."""
+    """Step 2 of the module docstring for every candidate at once.
+    Returns (mask, p_H (n, 3), rho (n,), reasons (n,))."""
     n = len(kin)
     l1, l2, dmin = params.lambda1, params.lambda2, params.d_min
     mask = kin.ok.copy()
     reasons = kin.reason.copy()
-    p_H = np.zeros((n, 3))
-    rho_out = np.zeros(n)
-    segs_cache = None
-    for k in range(n):
-        if not mask[k]:
-            continue
-        r = float(kin.radius_sum[k])
-        e = kin.e[k]
-        dv = kin.v_M[k] - kin.v_H[k]
-        w_dot = float(e @ dv)
-        s2 = max(float(dv @ dv) - w_dot * w_dot, 0.0)
-        e_da = float(e @ kin.a_M[k])
-        coeffs = [-1.0, 2.0 * r, dmin * dmin - r * r - l1 * w_dot - l2 * e_da, -l2 * s2]
-        roots = np.roots(coeffs)
-        lo_rho, hi_rho = r + dmin, r + ws.d_max
-        cands = []
-        for z in roots:
-            if abs(z.imag) > 1e-7 * max(1.0, abs(z.real)):
-                continue
-            rho = float(z.real)
-            if rho <= 0.0:
-                continue
-            for _ in range(4):  # Newton polish on phi itself
-                phi, dphi = _phi_along_ray(rho, r, w_dot, s2, e_da, params)
-                if dphi == 0.0:
-                    break
-                rho -= phi / dphi
-            phi, _ = _phi_along_ray(rho, r, w_dot, s2, e_da, params)
-            if lo_rho - 1e-12 <= rho <= hi_rho + 1e-12 and abs(phi) < PHI_TOL:
-                if all(abs(rho - c) > 1e-9 for c in cands):
-                    cands.append(min(max(rho, lo_rho), hi_rho))
-        if not cands:
-            mask[k], reasons[k] = False, "no boundary point with d in [d_min, d_max]"
-            continue
-        cands.sort()
-        rho = cands[min(int(kin.root_pick[k] * len(cands)), len(cands) - 1)]
-        H = kin.p_M[k] - rho * e
-        if H[2] < 0.0:
-            mask[k], reasons[k] = False, "human point below the floor"
-            continue
-        if ws.require_critical:
-            segs_cache = robot.capsule_segments(kin.q[k])
-            ci = int(kin.capsule[k])
-            own = rho - robot.capsules[ci].radius
-            for cj, cap in enumerate(robot.capsules):
-                if cj == ci:
-                    continue
-                c = _closest_on_segment(H, segs_cache[cj, 0], segs_cache[cj, 1])
-                if float(np.linalg.norm(H - c)) - cap.radius < own - 1e-9:
-                    mask[k], reasons[k] = False, "another robot capsule is closer"
-                    break
-            if not mask[k]:
-                continue
-        p_H[k] = H
-        rho_out[k] = rho
-    return mask, p_H, rho_out, reasons
+    r = kin.radius_sum
+    dv = kin.v_M - kin.v_H
+    w_dot = np.einsum("ij,ij->i", kin.e, dv)                      # d-dot, constant along the ray
+    s2 = np.maximum(np.einsum("ij,ij->i", dv, dv) - w_dot * w_dot, 0.0)
+    e_da = np.einsum("ij,ij->i", kin.e, kin.a_M)
+    # rho^3 - 2 r rho^2 - c1 rho + l2 s2 = 0 (the cubic of the docstring times -1): companion matrix
+    c1 = dmin * dmin - r * r - l1 * w_dot - l2 * e_da
+    comp = np.zeros((n, 3, 3))
+    comp[:, 0, 0], comp[:, 0, 1], comp[:, 0, 2] = 2.0 * r, c1, -l2 * s2
+    comp[:, 1, 0] = comp[:, 2, 1] = 1.0
+    roots = np.linalg.eigvals(comp)
+    real = np.abs(roots.imag) <= 1e-7 * np.maximum(1.0, np.abs(roots.real))
+    rho = np.where(real & (roots.real > 0), roots.real, np.nan)
+    rr, ww, ss, ee = r[:, None], w_dot[:, None], s2[:, None], e_da[:, None]
+
+    def phi_of(x):
+        return dmin * dmin - (x - rr) ** 2 - l1 * ww - l2 * (ss / x + ee)
+
+    for _ in range(4):  # Newton polish on phi itself
+        dphi = -2.0 * (rho - rr) + l2 * ss / (rho * rho)
+        step = np.where(np.abs(dphi) > 0, phi_of(rho) / np.where(dphi == 0, 1.0, dphi), 0.0)
+        rho = rho - step
+    lo_rho, hi_rho = rr + dmin, rr + ws.d_max
+    good = (np.abs(phi_of(rho)) < PHI_TOL) & (rho >= lo_rho - 1e-12) & (rho <= hi_rho + 1e-12)
+    rho = np.where(good, np.clip(rho, lo_rho, hi_rho), np.nan)
+    # distinct roots in range, sorted; pick one with root_pick
+    rho = np.sort(rho, axis=1)                                      # NaN last
+    dup = np.zeros_like(good)
+    dup[:, 1:] = np.abs(np.diff(rho, axis=1)) < 1e-9
+    rho[dup] = np.nan
+    rho = np.sort(rho, axis=1)
+    count = np.sum(~np.isnan(rho), axis=1)
+    none = mask & (count == 0)
+    reasons[none] = "no boundary point with d in [d_min, d_max]"
+    mask &= count > 0
+    pick = np.minimum((kin.root_pick * np.maximum(count, 1)).astype(int), np.maximum(count - 1, 0))
+    rho_sel = np.where(mask, rho[np.arange(n), pick], 1.0)
+    p_H = kin.p_M - rho_sel[:, None] * kin.e
+    below = mask & (p_H[:, 2] < 0.0)
+    reasons[below] = "human point below the floor"
+    mask &= ~below
+    if ws.require_critical:
+        cap_r = np.array([cap.radius for cap in robot.capsules])
+        c = _closest_on_segments(p_H[:, None, :], kin.segments[:, :, 0], kin.segments[:, :, 1])
+        surf = np.linalg.norm(p_H[:, None, :] - c, axis=2) - cap_r[None, :]
+        own = surf[np.arange(n), kin.capsule]
+        closer = mask & np.any(surf < own[:, None] - 1e-9, axis=1)
+        reasons[closer] = "another robot capsule is closer"
+        mask &= ~closer
+    return mask, p_H, rho_sel, reasons
 
 
 def sample_boundary_states(

@@ -107,6 +107,23 @@ def log_scene(rec, robot_segments, robot_radii, human_segments, human_radii, pai
     rec.log("/world/critical_pair", rr.LineStrips3D([pair_points], colors=[color], radii=[0.006]))
 
 
+def tick_scalars(tick: "Tick", d_min: float) -> dict[str, float]:
+    """The scalar series of one tick, by entity (jerks in deg/s^3)."""
+    out = {
+        "/plots/distance": tick.d,
+        "/plots/d_min": d_min,
+        "/plots/velocity": tick.d_dot,
+        "/plots/acceleration": tick.d_ddot,
+        "/plots/critical_link/robot": float(tick.pair.robot_link),
+        "/plots/critical_link/human": float(tick.pair.agent_id),
+        "/plots/active": 1.0 if tick.active else 0.0,
+        "/plots/phi": tick.phi,
+    }
+    for i, j in enumerate(np.degrees(tick.u)):
+        out[f"/plots/jerk/j{i + 1}"] = float(j)
+    return out
+
+
 class TickLogger:
     """Row-by-row logging of `Tick`s (the server's publisher thread). Time is per thread in
     rerun: construct and use it in the thread that logs."""
@@ -123,17 +140,8 @@ class TickLogger:
         rec = self.rec
         rec.set_time("tick", sequence=tick.k)
         rec.set_time("sim_time", duration=tick.t)
-        rec.log("/plots/distance", rr.Scalars(tick.d))
-        rec.log("/plots/d_min", rr.Scalars(self.d_min))
-        rec.log("/plots/velocity", rr.Scalars(tick.d_dot))
-        rec.log("/plots/acceleration", rr.Scalars(tick.d_ddot))
-        rec.log("/plots/critical_link/robot", rr.Scalars(tick.pair.robot_link))
-        rec.log("/plots/critical_link/human", rr.Scalars(tick.pair.agent_id))
-        rec.log("/plots/active", rr.Scalars(1.0 if tick.active else 0.0))
-        rec.log("/plots/phi", rr.Scalars(tick.phi))
-        jerk = np.degrees(tick.u)
-        for i in range(6):
-            rec.log(f"/plots/jerk/j{i + 1}", rr.Scalars(jerk[i]))
+        for entity, value in tick_scalars(tick, self.d_min).items():
+            rec.log(entity, rr.Scalars(value))
         if robot_segments is not None and tick.k % self.scene_every == 0:
             log_scene(rec, robot_segments, self.robot_radii, tick.human_segments, self.human_radii,
                       [tick.pair.robot_surface, tick.pair.agent_surface], tick.active)

@@ -174,7 +174,7 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
         sc.right_hand = r.samples(human["right_hand"], "human.right_hand", 4)
     if task == "handover" and sc.right_hand is None:
         r.fail("human.right_hand", "task 'handover' needs the right hand's path")
-    safety = r.table(data.get("safety", {}), "safety", {"algorithm", "lambda1", "lambda2", "d_min", "eta", "host_delay"})
+    safety = r.table(data.get("safety", {}), "safety", {"algorithm", "lambda1", "lambda2", "d_min", "eta", "kappa", "host_delay"})
     if "algorithm" in safety and safety["algorithm"] not in ALGORITHMS:
         r.fail("safety.algorithm", f"unknown algorithm {safety['algorithm']!r} (expected one of: {', '.join(ALGORITHMS)})")
     sc.safety = {k: (v if k == "algorithm" else r.number(v, f"safety.{k}", low=0.0)) for k, v in safety.items()}

@@ -87,7 +87,8 @@ def run_scenario(scenario: Scenario, algorithm: str = "jssa", params: IndexParam
     s = scenario.safety
     if params is None:
         params = IndexParams(d_min=s.get("d_min", 0.05), lambda1=s.get("lambda1", 3.0),
-                             lambda2=s.get("lambda2", 1.0), eta=s.get("eta", IndexParams.eta))
+                             lambda2=s.get("lambda2", 1.0), eta=s.get("eta", IndexParams.eta),
+                             kappa=s.get("kappa", IndexParams.kappa))
     host_delay = s.get("host_delay", 0.1) if host_delay is None else host_delay
     ctrl = controller_for(scenario, robot, algorithm, params, tau, host_delay)
     ticks = int(round(scenario.duration / tau))

@@ -38,6 +38,15 @@ class Task:
         return 0.0
 
 
+class HoldTask(Task):
+    """Stay wherever the arm comes to rest: never plans (after a fault, at shutdown)."""
+
+    name = "hold"
+
+    def plan(self, x, hand):
+        return None
+
+
 class HomeTask(Task):
     """Stay at home [0, 0, 0, 0, -90, 0] deg (or the given posture)."""
 
