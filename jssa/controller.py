@@ -3,6 +3,7 @@ with the replan mechanism of Sec. III-C. One `step` is one tick of tau; it does 
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -20,12 +21,15 @@ from .tasks import Task, at_rest, make_task
 @dataclass
 class ControllerConfig:
     """algorithm: jssa | ssa | none; tau (s); host_delay (s): the host's (unknown to the
-    controller) time to answer a replan request."""
+    controller) time to answer a replan request; and how human poses are trusted."""
 
     algorithm: str = "jssa"
     params: IndexParams = field(default_factory=IndexParams)
     tau: float = TAU
     host_delay: float = 0.1
+    tracking_timeout: float = 0.25   # s without a new human pose: tracking lost, the arm stops
+    max_jump: float = 0.5            # m: a body that moves further in one sample is refused
+    reacquire_ticks: int = 25        # consecutive consistent samples that re-acquire a jumped pose
 
 
 @dataclass
@@ -50,6 +54,7 @@ class Tick:
     rel_acceleration: float
     internal_replan: bool
     host_replan: bool
+    tracking_lost: bool
     safety_time_s: float     # critical pair + filter
     step_time_s: float       # the whole tick
     human_segments: np.ndarray
@@ -107,6 +112,11 @@ class Controller:
         self.host_replans = 0
         self._plan_disturbed = False
         self.last_error: str | None = None
+        self._pose: HumanPose | None = None
+        self._since_pose = 0.0
+        self._jumped: tuple[HumanPose, int] | None = None
+        self.tracking_lost = False
+        self.refused_poses = 0
 
     @property
     def state(self) -> np.ndarray:
@@ -126,12 +136,54 @@ class Controller:
             self.last_error = str(e)
 
     # ---- one tick -----------------------------------------------------------------------------
-    def step(self, pose: HumanPose) -> Tick:
-        """One tick: host, buffer, human estimate, critical pair, safety filter, integration,
-        replan logic."""
+    def _accept(self, pose: HumanPose | None) -> HumanPose | None:
+        """The pose to use this tick, or None while tracking has never started. A missing, non-finite
+        or jumping sample is not used (the last good pose is held) and is counted; a jump that the
+        next `reacquire_ticks` samples confirm is taken as the person's new place."""
+        cfg = self.config
+        if pose is not None:
+            vals = [pose.x, pose.y, pose.yaw] + ([] if pose.right_hand is None else list(np.ravel(pose.right_hand)))
+            if len(vals) not in (3, 6) or not all(math.isfinite(float(v)) for v in vals):
+                self.refused_poses += 1
+                pose = None
+        if pose is not None and self._pose is not None:
+            jump = math.hypot(pose.x - self._pose.x, pose.y - self._pose.y)
+            if jump > cfg.max_jump:
+                c = self._jumped
+                if c is not None and math.hypot(pose.x - c[0].x, pose.y - c[0].y) < 0.05:
+                    self._jumped = (c[0], c[1] + 1)
+                else:
+                    self._jumped = (pose, 1)
+                if self._jumped[1] < cfg.reacquire_ticks:
+                    self.refused_poses += 1
+                    pose = None
+                else:
+                    self.velocity.reset()
+            else:
+                self._jumped = None
+        if pose is not None:
+            self._pose = pose
+            self._since_pose = 0.0
+        else:
+            self._since_pose += cfg.tau
+        return self._pose
+
+    def step(self, pose: HumanPose | None) -> Tick:
+        """One tick: human estimate, host, buffer, critical pair, safety filter, integration,
+        replan logic. `pose` None means no new sample this tick (the last good one is held)."""
         t0 = time.perf_counter()
         tau = self.config.tau
         t = self.k * tau
+        pose = self._accept(pose)
+        if pose is None:
+            pose = HumanPose(1e3, 0.0, 0.0)  # nobody tracked yet: far away
+        lost = self._since_pose > self.config.tracking_timeout
+        if lost and not self.tracking_lost:
+            self._load_stop()       # tracking lost: a bounded-jerk stop, and no host plans
+            self.host_due = None
+        elif self.tracking_lost and not lost:
+            self.host_due = t + self.config.host_delay  # poses are back: plan the task again
+        self.tracking_lost = lost
         hand = None if pose.right_hand is None else np.asarray(pose.right_hand, dtype=float)
 
         # human: capsules and the velocity of their endpoints (for the prediction (4))
@@ -149,7 +201,7 @@ class Controller:
             self.host_due = t
         if self.task.wants_replan(self.state, hand, hand_speed) and self.host_due is None:
             self.host_due = t + self.config.host_delay
-        if self.host_due is not None and t >= self.host_due - 1e-12 and not self.was_active:
+        if self.host_due is not None and t >= self.host_due - 1e-12 and not self.was_active and not lost:
             # (a plan that arrives while the filter is acting waits until it lets go)
             self.host_due = None
             try:
@@ -200,6 +252,6 @@ class Controller:
             k=self.k - 1, t=t, q=self.q, dq=self.dq, ddq=self.ddq, u_nominal=u_nom, u=out.u, pair=pair,
             d=out.d, d_dot=out.d_dot, d_ddot=out.d_ddot, phi=out.phi, active=out.active,
             infeasible=out.infeasible, rel_velocity=out.rel_velocity, rel_acceleration=out.rel_acceleration,
-            internal_replan=internal_replan, host_replan=host_replan, safety_time_s=t2 - t1,
+            internal_replan=internal_replan, host_replan=host_replan, tracking_lost=lost, safety_time_s=t2 - t1,
             step_time_s=time.perf_counter() - t0, human_segments=segments,
         )

@@ -4,6 +4,7 @@ what a user of the paper's method expects to see."""
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 import pytest
@@ -186,3 +187,51 @@ def test_a_human_path_that_teleports_does_not_kick_the_velocity_estimate(robot):
     sc.duration = 2.0
     res = run_scenario(sc, "jssa", robot=robot)
     assert res.metrics["violation_ticks"] == 0
+
+
+def test_lost_tracking_stops_the_arm_with_bounded_jerk_and_it_resumes_when_poses_return(robot):
+    wp = [np.radians([30, 30, -10, 0, -80, 0]), robot.home]
+    ctrl = Controller(robot, "waypoints", waypoints=wp)
+    far = HumanPose(3.0, 0.0, np.pi)
+    for _ in range(40):
+        ctrl.step(far)
+    assert np.max(np.abs(ctrl.dq)) > 1e-3
+    ratios, lost = [], []
+    for _ in range(150):                      # 1.2 s without a pose
+        t = ctrl.step(None)
+        ratios.append(np.max(np.abs(t.u) / robot.limits.jerk))
+        lost.append(t.tracking_lost)
+    assert lost[-1] and not lost[0]           # lost only after the timeout
+    assert max(ratios) <= 1.0
+    assert np.max(np.abs(ctrl.dq)) < 1e-9     # at rest, and it stays there
+    q_rest = ctrl.q.copy()
+    for _ in range(100):
+        ctrl.step(far)                        # poses are back: the task resumes
+    assert not ctrl.tracking_lost
+    assert np.max(np.abs(ctrl.q - q_rest)) > 1e-3
+
+
+@pytest.mark.parametrize("bad", [
+    HumanPose(float("nan"), 0.0, np.pi), HumanPose(1.0, float("inf"), np.pi),
+    HumanPose(1.0, 0.0, np.pi, np.array([0.5, np.nan, 1.0])),
+])
+def test_a_non_finite_pose_is_refused_and_counted_and_the_loop_goes_on(robot, bad):
+    ctrl = Controller(robot, "home")
+    good = HumanPose(2.0, 0.0, np.pi)
+    ctrl.step(good)
+    tick = ctrl.step(bad)
+    assert ctrl.refused_poses == 1
+    assert np.isfinite(tick.d) and np.all(np.isfinite(tick.u)) and np.all(np.isfinite(ctrl.q))
+    np.testing.assert_allclose(tick.human_segments, ctrl.step(good).human_segments)  # the good pose was held
+
+
+def test_a_pose_that_jumps_metres_is_refused_until_confirmed(robot):
+    ctrl = Controller(robot, "home")
+    for _ in range(5):
+        ctrl.step(HumanPose(2.5, 0.0, np.pi))
+    n = ctrl.config.reacquire_ticks
+    ticks = [ctrl.step(HumanPose(0.8, 0.0, np.pi)) for _ in range(n + 2)]
+    assert ctrl.refused_poses == n - 1
+    held = ticks[0].human_segments[1, 0, 0]   # the core body stayed at 2.5 m while refused
+    assert held == pytest.approx(2.5)
+    assert ticks[-1].human_segments[1, 0, 0] == pytest.approx(0.8)  # then taken as the new place
