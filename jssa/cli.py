@@ -34,7 +34,7 @@ def _run(args) -> int:
     )
     from .simulation import run_scenario
 
-    result = run_scenario(sc, algo, params, record=args.record)
+    result = run_scenario(sc, algo, params, record=args.record, constraints=args.constraints)
     m = result.metrics
     print(f"{sc.name}: {algo} (lambda1 = {params.lambda1:g}, lambda2 = {params.lambda2:g}, "
           f"d_min = {params.d_min:g} m), {sc.duration:g} s simulated in {result.wall_time_s:.2f} s "
@@ -132,6 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--dmin", type=float, default=None, help="safety margin d_min in m (default 0.05)")
     run.add_argument("--eta", type=float, default=None, help="required fall rate of phi while phi > 0 (default 0.5 /s)")
     run.add_argument("--kappa", type=float, default=None, help="relative fall rate of phi while phi > 0 (default 0 /s)")
+    run.add_argument("--constraints", choices=("single", "all"), default="single",
+                     help="single: the critical pair only (the paper); all: a QP row for every pair within 0.5 m")
     run.add_argument("--record", metavar="PATH.rrd", default=None, help="write a rerun recording")
     run.add_argument("--json", metavar="PATH", default=None, help="write the metrics as JSON")
     run.set_defaults(func=_run)

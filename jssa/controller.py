@@ -14,7 +14,8 @@ from .geometry import CriticalPair, DistanceModel, Obstacle
 from .human import HumanPose, HumanShape, VelocityEstimator, human_capsules
 from .jpc import JerkBuffer, JerkPlanner, Plan, PlanningError
 from .robot import RobotModel
-from .safety import IndexParams, make_filter
+from .multi import MultiJSSAFilter
+from .safety import IndexParams, InvalidParameter, make_filter
 from .tasks import Task, at_rest, make_task
 
 
@@ -27,6 +28,8 @@ class ControllerConfig:
     params: IndexParams = field(default_factory=IndexParams)
     tau: float = TAU
     host_delay: float = 0.1
+    constraints: str = "single"      # single: the critical pair (the paper) | all: every pair nearby
+    activation: float = 0.5          # m: with constraints = all, pairs closer than this get a row
     tracking_timeout: float = 0.25   # s without a new human pose: tracking lost, the arm stops
     max_jump: float = 0.5            # m: a body that moves further in one sample is refused
     reacquire_ticks: int = 25        # consecutive consistent samples that re-acquire a jumped pose
@@ -72,7 +75,7 @@ class Controller:
         self.distance = DistanceModel(robot, self.human_shape.radii, obstacles)
         self.planner = JerkPlanner(robot.limits, self.config.tau, robot.plan_speed_scale, robot.min_segment_time)
         self.task = task if isinstance(task, Task) else make_task(task, robot, self.planner, waypoints, segment_time)
-        self.filter = make_filter(self.config.algorithm, robot, self.config.params, self.config.tau)
+        self.filter = self._make_filter(self.config.algorithm, self.config.params)
         self.buffer = JerkBuffer(robot.nq)
         self.velocity = VelocityEstimator()
         self.start = robot.home.copy() if start is None else np.asarray(start, dtype=float)
@@ -82,10 +85,18 @@ class Controller:
     def set_algorithm(self, name: str, params: IndexParams | None = None) -> None:
         """Swap the safety filter (a bad name or parameter raises and changes nothing)."""
         params = params or self.config.params
-        new = make_filter(name, self.robot, params, self.config.tau)
+        new = self._make_filter(name, params)
         self.filter = new
         self.config.algorithm = name
         self.config.params = params
+
+    def _make_filter(self, name: str, params: IndexParams):
+        cfg = self.config
+        if cfg.constraints not in ("single", "all"):
+            raise InvalidParameter(f"constraints = {cfg.constraints!r}: choose single or all")
+        if cfg.constraints == "all" and name == "jssa":
+            return MultiJSSAFilter(self.robot, params, cfg.tau, cfg.activation)
+        return make_filter(name, self.robot, params, cfg.tau)
 
     def set_params(self, params: IndexParams) -> None:
         self.set_algorithm(self.config.algorithm, params)
@@ -228,7 +239,11 @@ class Controller:
         t1 = time.perf_counter()
         self.robot.forward(self.q)
         pair = self.distance.critical_pair(segments, vel)
-        out = self.filter(self.q, self.dq, self.ddq, u_nom, pair)
+        if getattr(self.filter, "wants_all_pairs", False):
+            others = self.distance.nearby_pairs(segments, vel, self.config.activation)
+            out = self.filter(self.q, self.dq, self.ddq, u_nom, pair, others)
+        else:
+            out = self.filter(self.q, self.dq, self.ddq, u_nom, pair)
         t2 = time.perf_counter()
 
         self.q, self.dq, self.ddq = step_joints(self.q, self.dq, self.ddq, out.u, tau)

@@ -140,6 +140,7 @@ class DistanceModel:
                 self.pair_info.append((ri, OBSTACLE_ID_OFFSET + k, ob.radius if ob.kind == "capsule" else 0.0))
         self.geom_model = gm
         self.geom_data = gm.createData()
+        self._closest = 0
 
     def set_human(self, segments: np.ndarray) -> None:
         """Pose the six human capsules from their world endpoints, shape (6, 2, 3) (m)."""
@@ -164,6 +165,18 @@ class DistanceModel:
         pin.updateGeometryPlacements(robot.model, robot.data, self.geom_model, self.geom_data)
         self.set_human(human_segments)
         k = pin.computeDistances(self.geom_model, self.geom_data)
+        self._closest = k
+        return self._pair(k, human_segments, human_velocity)
+
+    def nearby_pairs(self, human_segments: np.ndarray, human_velocity: np.ndarray, activation: float) -> list[CriticalPair]:
+        """Every other pair closer than `activation` (m), from the distances of the last
+        `critical_pair` call (for the multi-constraint filter)."""
+        results = self.geom_data.distanceResults
+        return [self._pair(k, human_segments, human_velocity) for k in range(len(self.pair_info))
+                if k != self._closest and results[k].min_distance < activation]
+
+    def _pair(self, k: int, human_segments: np.ndarray, human_velocity: np.ndarray) -> CriticalPair:
+        robot = self.robot
         res = self.geom_data.distanceResults[k]
         ri, agent_id, agent_r = self.pair_info[k]
         cap = robot.capsules[ri]

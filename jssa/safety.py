@@ -405,7 +405,9 @@ class JSSAFilter(SafetyFilter):
 
     name = "jssa"
 
-    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair) -> FilterOutput:
+    def constraint_row(self, q, dq, ddq, pair: CriticalPair):
+        """(L, S, phi, d-dot, d-ddot, delta) of one pair: the index (6) at x_k, Delta (11) and the
+        linearised constraint (13) with the switching bound, L u >= S."""
         p, tau = self.params, self.tau
         pk, delta = self._kinematics(q, dq, ddq, pair)
         r = pair.radius_sum
@@ -413,7 +415,11 @@ class JSSAFilter(SafetyFilter):
         phi = safety_index(d, d_dot, d_ddot, p)
         Delta = predicted_relative_state(pk.p, pk.v, pk.a, pk.drift, pair.agent_point, pair.agent_velocity, tau)
         L, S = linearized_constraint(Delta, self.BC @ pk.J, p, r, index_bound(phi, p, tau))
-        lo, hi = admissible_jerk(ddq, self.robot.limits, tau, q, dq)
+        return L, S, phi, d_dot, d_ddot, delta
+
+    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair) -> FilterOutput:
+        L, S, phi, d_dot, d_ddot, delta = self.constraint_row(q, dq, ddq, pair)
+        lo, hi = admissible_jerk(ddq, self.robot.limits, self.tau, q, dq)
         u0 = np.clip(u_nom, lo, hi)
         if float(L @ u0) >= S:
             return FilterOutput(u0, bool(np.any(u0 != u_nom)), False, pair.distance, d_dot, d_ddot, phi,

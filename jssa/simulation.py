@@ -70,17 +70,18 @@ class RunResult:
 
 
 def controller_for(scenario: Scenario, robot: RobotModel, algorithm: str, params: IndexParams,
-                   tau: float = TAU, host_delay: float = 0.1) -> Controller:
+                   tau: float = TAU, host_delay: float = 0.1, constraints: str = "single") -> Controller:
     start = None if scenario.start_deg is None else np.radians(scenario.start_deg)
     waypoints = [np.radians(w) for w in scenario.waypoints_deg]
-    config = ControllerConfig(algorithm=algorithm, params=params, tau=tau, host_delay=host_delay)
+    config = ControllerConfig(algorithm=algorithm, params=params, tau=tau, host_delay=host_delay,
+                              constraints=constraints)
     return Controller(robot, scenario.task, config, scenario.obstacles, start=start,
                       waypoints=waypoints, segment_time=scenario.segment_time)
 
 
 def run_scenario(scenario: Scenario, algorithm: str = "jssa", params: IndexParams | None = None,
                  record: Path | str | None = None, robot: RobotModel | None = None,
-                 tau: float = TAU, host_delay: float | None = None) -> RunResult:
+                 tau: float = TAU, host_delay: float | None = None, constraints: str = "single") -> RunResult:
     """Run a scenario headless. Parameters not given come from the scenario's [safety] table,
     then from the defaults."""
     robot = robot or RobotModel()
@@ -90,7 +91,7 @@ def run_scenario(scenario: Scenario, algorithm: str = "jssa", params: IndexParam
                              lambda2=s.get("lambda2", 1.0), eta=s.get("eta", IndexParams.eta),
                              kappa=s.get("kappa", IndexParams.kappa))
     host_delay = s.get("host_delay", 0.1) if host_delay is None else host_delay
-    ctrl = controller_for(scenario, robot, algorithm, params, tau, host_delay)
+    ctrl = controller_for(scenario, robot, algorithm, params, tau, host_delay, constraints)
     ticks = int(round(scenario.duration / tau))
     log = RunLog(ticks, robot.nq, scene=record is not None)
     if record is not None:

@@ -1,0 +1,101 @@
+"""Every constraint at once: the paper's future work ("integrate multiple collision
+constraints"). One row of (13) for every robot capsule x agent pair within an activation distance
+(the closest pair always), all in one QP (14); guarding only the closest pair can push another
+pair closer (design note 6).
+
+When the rows conflict (no jerk in U meets them all) each row gets a slack s_i >= 0, weighted by
+how close its pair is: w_i = slack_weight (d_ref / (d_ref + max(d_i, 0)))^2, so the closest
+pairs give way last. The tick is flagged infeasible; the nominal is never passed unchecked.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import piqp
+
+from .geometry import CriticalPair
+from .safety import FilterOutput, IndexParams, InvalidParameter, JSSAFilter, admissible_jerk
+
+
+class MultiRowQP:
+    """min (u - u_nom)' V (u - u_nom) s.t. L u >= S (m rows), lo <= u <= hi, scaled as
+    SafeControlQP; piqp is set up again whenever the number of rows changes."""
+
+    def __init__(self, n: int, scale: np.ndarray, slack_weight: float = 1e4, d_ref: float = 0.1):
+        self.n = n
+        self.scale = np.asarray(scale, dtype=float)
+        D = np.diag(self.scale)
+        P = D @ D
+        self.P = np.asfortranarray(2.0 * P / np.mean(np.diag(P)))
+        self.slack_weight = slack_weight
+        self.d_ref = d_ref
+
+    def _solver(self, P, c, G, h, xl, xu):
+        s = piqp.DenseSolver()
+        s.settings.verbose = False
+        s.setup(np.asfortranarray(P), c, None, None, np.asfortranarray(G), h, np.full(len(h), np.inf), xl, xu)
+        return s
+
+    def solve(self, u_nom, L: np.ndarray, S: np.ndarray, distances: np.ndarray, lo, hi) -> tuple[np.ndarray, bool]:
+        sc, n = self.scale, self.n
+        x_nom, xl, xu = u_nom / sc, lo / sc, hi / sc
+        G = L * sc
+        # rows that hold over the whole box constrain nothing; rows the arm cannot change hold or not
+        worst = np.where(G > 0, G * xl, G * xu).sum(axis=1)
+        norms = np.linalg.norm(G, axis=1)
+        live = (worst < S) & (norms > 1e-12)
+        stuck = (norms <= 1e-12) & (S > 0)
+        G, S, distances, norms = G[live] / norms[live, None], S[live] / norms[live], distances[live], norms[live]
+        m = len(S)
+        c = -(self.P @ x_nom)
+        if m == 0:
+            return np.clip(u_nom, lo, hi), bool(stuck.any())
+        best = np.where(G > 0, G * xu, G * xl).sum(axis=1)
+        if np.all(best >= S):  # each row alone can be met: try them all together
+            s = self._solver(self.P, c, G, S, xl, xu)
+            if s.solve() == piqp.PIQP_SOLVED:
+                return np.clip(s.result.x * sc, lo, hi), bool(stuck.any())
+        # relaxed: one slack per row (in the units of S: phi rho), the closer pairs dearer to relax
+        w = self.slack_weight * (self.d_ref / (self.d_ref + np.maximum(distances, 0.0))) ** 2 * norms ** 2
+        Pr = np.zeros((n + m, n + m))
+        Pr[:n, :n] = self.P
+        Pr[n:, n:] = np.diag(2.0 * w)
+        Gr = np.hstack([G, np.eye(m)])
+        s = self._solver(Pr, np.r_[c, np.zeros(m)], Gr, S, np.r_[xl, np.zeros(m)], np.r_[xu, np.full(m, np.inf)])
+        if s.solve() == piqp.PIQP_SOLVED:
+            return np.clip(s.result.x[:n] * sc, lo, hi), True
+        return np.where(G[int(np.argmin(distances))] > 0, hi, lo), True
+
+
+class MultiJSSAFilter(JSSAFilter):
+    """JSSA with one constraint row per nearby pair (`activation`, m: pairs closer than it count)."""
+
+    name = "jssa"
+    wants_all_pairs = True
+
+    def __init__(self, robot, params: IndexParams, tau: float, activation: float = 0.5):
+        super().__init__(robot, params, tau)
+        if not (activation > 0):
+            raise InvalidParameter(f"activation distance {activation!r} must be > 0 (m)")
+        self.activation = activation
+        self.multi_qp = MultiRowQP(robot.nq, robot.limits.jerk)
+        self.rows = 0  # rows in the last QP (telemetry)
+
+    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair, others: list[CriticalPair] = ()) -> FilterOutput:
+        L0, S0, phi, d_dot, d_ddot, delta = self.constraint_row(q, dq, ddq, pair)
+        lo, hi = admissible_jerk(ddq, self.robot.limits, self.tau, q, dq)
+        Ls, Ss, ds = [L0], [S0], [pair.distance]
+        for other in others:
+            L, S, *_ = self.constraint_row(q, dq, ddq, other)
+            Ls.append(L)
+            Ss.append(S)
+            ds.append(other.distance)
+        L, S = np.vstack(Ls), np.array(Ss)
+        self.rows = len(S)
+        u0 = np.clip(u_nom, lo, hi)
+        out = dict(d=pair.distance, d_dot=d_dot, d_ddot=d_ddot, phi=phi,
+                   rel_velocity=float(np.linalg.norm(delta[3:6])), rel_acceleration=float(np.linalg.norm(delta[6:9])))
+        if np.all(L @ u0 >= S):
+            return FilterOutput(u0, bool(np.any(u0 != u_nom)), False, **out)
+        u, infeasible = self.multi_qp.solve(u_nom, L, S, np.array(ds), lo, hi)
+        return FilterOutput(u, True, infeasible, **out)
