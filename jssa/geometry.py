@@ -7,6 +7,7 @@ pairs are computed in C++ in one call; only the closest pair is read back into P
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import coal
@@ -141,29 +142,35 @@ class DistanceModel:
         self.geom_model = gm
         self.geom_data = gm.createData()
         self._closest = 0
+        self._human_objects = [gm.geometryObjects[g] for g in self.human_geoms]  # references
+        self._human_cache = np.full((len(self.human_geoms), 2, 3), np.nan)
 
     def set_human(self, segments: np.ndarray) -> None:
-        """Pose the six human capsules from their world endpoints, shape (6, 2, 3) (m)."""
-        oMg = self.geom_data.oMg
-        axes = segments[:, 1] - segments[:, 0]
-        halves = 0.5 * np.sqrt(np.einsum("ij,ij->i", axes, axes))
-        centres = 0.5 * (segments[:, 0] + segments[:, 1])
-        for i, g in enumerate(self.human_geoms):
+        """Pose the six human capsules from their world endpoints, shape (6, 2, 3) (m). Only the
+        capsules that moved are touched; the placements go into the geometry objects (children
+        of the universe), which `updateGeometryPlacements` then applies with the robot's."""
+        changed = np.flatnonzero(np.any(segments != self._human_cache, axis=(1, 2)))
+        if changed.size == 0:
+            return
+        for i in changed.tolist():
+            a, b = segments[i]
+            axis = b - a
+            half = 0.5 * math.sqrt(float(axis @ axis))
             shape = self._human_shapes[i]
-            half = float(halves[i])
             if shape.halfLength != half:  # the right arm stretches with the hand
                 shape.halfLength = half
                 shape.computeLocalAABB()
-            rot = pin.Quaternion.FromTwoVectors(_Z, axes[i]) if half > 1e-12 else _IDENTITY_Q
-            oMg[g] = pin.SE3(rot, centres[i])
+            rot = pin.Quaternion.FromTwoVectors(_Z, axis) if half > 1e-12 else _IDENTITY_Q
+            self._human_objects[i].placement = pin.SE3(rot, 0.5 * (a + b))
+        self._human_cache[changed] = segments[changed]
 
     def critical_pair(self, human_segments: np.ndarray, human_velocity: np.ndarray) -> CriticalPair:
         """The closest pair over all robot x agent pairs, for the placements of the last
         `robot.forward(q)` call and the given human capsules (6, 2, 3) and their endpoint
         velocities (6, 2, 3) (m, m/s)."""
         robot = self.robot
-        pin.updateGeometryPlacements(robot.model, robot.data, self.geom_model, self.geom_data)
         self.set_human(human_segments)
+        pin.updateGeometryPlacements(robot.model, robot.data, self.geom_model, self.geom_data)
         k = pin.computeDistances(self.geom_model, self.geom_data)
         self._closest = k
         return self._pair(k, human_segments, human_velocity)

@@ -207,6 +207,27 @@ def _within_joint_limits(q, dq, ddq, u, limits: Limits, tau: float, margin: floa
     return up & down & (vpeak_up <= limits.velocity) & (vpeak_down >= -limits.velocity)
 
 
+def _far_from_limits(q, dq, ddq, limits: Limits, tau: float, margin: float) -> bool:
+    """Fast path of `admissible_jerk`: whatever jerk of the box is applied, can every joint still
+    brake inside its range and under its speed? (stopping_distance per joint, in plain floats:
+    six times cheaper than the same arithmetic on 6-vectors.)"""
+    t2 = 0.5 * tau * tau
+    for qi, vi, ai, J, A, up, low, vmax in zip(q.tolist(), dq.tolist(), ddq.tolist(), limits.jerk.tolist(),
+                                              limits.acceleration.tolist(), limits.upper.tolist(),
+                                              limits.lower.tolist(), limits.velocity.tolist()):
+        v = abs(vi) + tau * abs(ai) + t2 * J        # the fastest the joint can be after the tick
+        a = min(abs(ai) + tau * J, A)
+        t1 = (a + A) / J
+        v1 = max(v + a * t1 - 0.5 * J * t1 * t1, 0.0)
+        v_peak = v + a * a / (2.0 * J)
+        if v_peak > vmax:
+            return False
+        reach = abs(vi) * tau + v_peak * t1 + v1 * v1 / (2.0 * A) + v1 * A / (2.0 * J) + tau * tau * J
+        if qi + reach >= up - margin or qi - reach <= low + margin:
+            return False
+    return True
+
+
 def admissible_jerk(ddq: np.ndarray, limits: Limits, tau: float, q: np.ndarray | None = None,
                     dq: np.ndarray | None = None, margin: float = 0.0, iters: int = 14) -> tuple[np.ndarray, np.ndarray]:
     """U: the jerk box intersected with the jerks that keep the next joint acceleration within
@@ -217,14 +238,7 @@ def admissible_jerk(ddq: np.ndarray, limits: Limits, tau: float, q: np.ndarray |
     jmax, amax = limits.jerk, limits.acceleration
     hi = np.minimum(jmax, np.maximum((amax - ddq) / tau, -jmax))
     lo = np.maximum(-jmax, np.minimum((-amax - ddq) / tau, hi))
-    if q is None:
-        return lo, hi
-    # fast path: with any jerk in the box, can every joint still brake well inside its limits?
-    v_worst = np.abs(dq) + tau * np.abs(ddq) + 0.5 * tau * tau * jmax
-    a_worst = np.minimum(np.abs(ddq) + tau * jmax, amax)
-    reach = np.abs(dq) * tau + stopping_distance(v_worst, a_worst, amax, jmax) + tau * tau * jmax
-    if (np.all(q + reach < limits.upper - margin) and np.all(q - reach > limits.lower + margin)
-            and np.all(v_worst + a_worst * a_worst / (2.0 * jmax) <= limits.velocity)):
+    if q is None or _far_from_limits(q, dq, ddq, limits, tau, margin):
         return lo, hi
     ok_hi = _within_joint_limits(q, dq, ddq, hi, limits, tau, margin)
     ok_lo = _within_joint_limits(q, dq, ddq, lo, limits, tau, margin)
