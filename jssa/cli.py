@@ -15,14 +15,30 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from .safety import IndexParams, InvalidParameter
 from .scenario import ALGORITHMS, ScenarioError, load_scenario
 
 EXIT_USAGE = 2
 
 
+def _robot(args):
+    """The FANUC, or the arm of --robot (its capsules and limits from files or fitted/derived)."""
+    if not getattr(args, "robot", None):
+        return None
+    from .robot import RobotModel
+
+    try:
+        return RobotModel.from_urdf(args.robot, args.capsules, args.limits)
+    except (OSError, ValueError, KeyError, RuntimeError) as e:
+        raise ScenarioError(f"{args.robot}: cannot load the robot: {e}") from None
+
+
 def _run(args) -> int:
-    sc = load_scenario(args.scenario)
+    robot = _robot(args)
+    sc = load_scenario(args.scenario, None if robot is None else
+                       (np.degrees(robot.limits.lower), np.degrees(robot.limits.upper)))
     s = sc.safety
     algo = args.algo or s.get("algorithm", "jssa")
     params = IndexParams(
@@ -34,7 +50,7 @@ def _run(args) -> int:
     )
     from .simulation import run_scenario
 
-    result = run_scenario(sc, algo, params, record=args.record, constraints=args.constraints)
+    result = run_scenario(sc, algo, params, record=args.record, constraints=args.constraints, robot=robot)
     m = result.metrics
     print(f"{sc.name}: {algo} (lambda1 = {params.lambda1:g}, lambda2 = {params.lambda2:g}, "
           f"d_min = {params.d_min:g} m), {sc.duration:g} s simulated in {result.wall_time_s:.2f} s "
@@ -134,6 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--kappa", type=float, default=None, help="relative fall rate of phi while phi > 0 (default 0 /s)")
     run.add_argument("--constraints", choices=("single", "all"), default="single",
                      help="single: the critical pair only (the paper); all: a QP row for every pair within 0.5 m")
+    run.add_argument("--robot", metavar="PATH.urdf", default=None, help="another serial arm (default: the FANUC)")
+    run.add_argument("--capsules", metavar="FILE", default=None, help="its collision capsules (TOML [[capsules]]); default: fitted")
+    run.add_argument("--limits", metavar="FILE", default=None, help="its acceleration and jerk limits (TOML, deg)")
     run.add_argument("--record", metavar="PATH.rrd", default=None, help="write a rerun recording")
     run.add_argument("--json", metavar="PATH", default=None, help="write the metrics as JSON")
     run.set_defaults(func=_run)

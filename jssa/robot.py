@@ -55,10 +55,15 @@ class PointKinematics:
 class RobotModel:
     """A serial arm loaded from a URDF plus a TOML file of the limits the URDF cannot hold."""
 
-    def __init__(self, config_path: Path | str = DEFAULT_ROBOT):
+    def __init__(self, config_path: Path | str = DEFAULT_ROBOT, config: dict | None = None):
+        """From a TOML config file (the FANUC's by default), or from a config dictionary of the
+        same keys (`from_urdf` builds one for any serial arm)."""
         config_path = Path(config_path)
-        with open(config_path, "rb") as f:
-            cfg = tomllib.load(f)
+        if config is None:
+            with open(config_path, "rb") as f:
+                cfg = tomllib.load(f)
+        else:
+            cfg = config
         self.config_path = config_path
         self.urdf_path = (config_path.parent / cfg["urdf"]).resolve()
         self.model = pin.buildModelFromUrdf(str(self.urdf_path))
@@ -68,6 +73,8 @@ class RobotModel:
             raise ValueError(f"{config_path}: tool_frame {cfg['tool_frame']!r} is not a frame of the URDF")
         self.tool_frame_id = self.model.getFrameId(cfg["tool_frame"])
         self.home = np.radians(np.asarray(cfg["home_deg"], dtype=float))
+        if self.home.shape != (self.nq,):
+            raise ValueError(f"{config_path}: home_deg has {self.home.size} values for {self.nq} joints")
         lim = cfg["limits"]
         self.limits = Limits(
             lower=self.model.lowerPositionLimit.copy(),
@@ -104,6 +111,38 @@ class RobotModel:
         self.link_frame_ids = {name: self.model.getFrameId(name) for name in
                                [f.name for f in self.model.frames]}
         self._placement = pin.SE3.Identity()
+
+    @classmethod
+    def from_urdf(cls, urdf: Path | str, capsules: Path | str | None = None, limits: Path | str | None = None,
+                  tool_frame: str | None = None) -> "RobotModel":
+        """Any serial arm: its kinematics and position and speed limits from the URDF; acceleration
+        and jerk limits from `limits` (a TOML file with `acceleration` and `jerk` lists in deg/s^2
+        and deg/s^3), else acceleration = 2 v_max / s and jerk = 10 v_max / s^2 per joint; the
+        capsules from `capsules` (a TOML file of [[capsules]] as in assets/lrmate200id7l.toml),
+        else fitted to each link's collision geometry (`fit_capsules`). Home is the joint
+        configuration nearest zero within the range; the tool frame defaults to the last frame."""
+        urdf = Path(urdf).resolve()
+        model = pin.buildModelFromUrdf(str(urdf))
+        lower, upper = model.lowerPositionLimit, model.upperPositionLimit
+        vel = np.degrees(model.velocityLimit)
+        if np.any(vel <= 0):
+            raise ValueError(f"{urdf}: every joint needs a velocity limit > 0")
+        cfg: dict = {"urdf": str(urdf), "tool_frame": tool_frame or model.frames[model.nframes - 1].name,
+                     "home_deg": np.degrees(np.clip(np.zeros(model.nq), lower, upper)).tolist(),
+                     "limits": {"acceleration": (2.0 * vel).tolist(), "jerk": (10.0 * vel).tolist()}}
+        if limits is not None:
+            with open(limits, "rb") as f:
+                lim = tomllib.load(f)
+            cfg["limits"].update({k: lim[k] for k in ("acceleration", "jerk") if k in lim})
+        if capsules is not None:
+            with open(capsules, "rb") as f:
+                cfg["capsules"] = tomllib.load(f)["capsules"]
+        else:
+            cfg["capsules"] = fit_capsules(model, urdf)
+        for key in ("acceleration", "jerk"):
+            if len(cfg["limits"][key]) != model.nq:
+                raise ValueError(f"{limits or urdf}: {key} needs {model.nq} values")
+        return cls(urdf.parent / "robot.toml", config=cfg)
 
     # ---- forward kinematics -------------------------------------------------------------------
     def forward(self, q: np.ndarray) -> None:
@@ -177,3 +216,58 @@ class RobotModel:
             pin.framesForwardKinematics(self.model, self.data, q)
             err_norm = float(np.linalg.norm(target - self.data.oMf[self.tool_frame_id].translation))
         return q, err_norm
+
+
+def _shape_points(geometry, scale=None) -> np.ndarray | None:
+    """Surface points of a coal collision shape in its own frame (m)."""
+    import coal
+    import trimesh
+
+    if isinstance(geometry, coal.Box):
+        return trimesh.creation.box(extents=2.0 * np.asarray(geometry.halfSide)).vertices
+    if isinstance(geometry, coal.Cylinder):
+        return trimesh.creation.cylinder(radius=geometry.radius, height=2.0 * geometry.halfLength, sections=16).vertices
+    if isinstance(geometry, coal.Capsule):
+        return trimesh.creation.capsule(radius=geometry.radius, height=2.0 * geometry.halfLength, count=[8, 8]).vertices
+    if isinstance(geometry, coal.Sphere):
+        return trimesh.creation.icosphere(subdivisions=1, radius=geometry.radius).vertices
+    return None
+
+
+def fit_capsules(model: pin.Model, urdf: Path) -> list[dict]:
+    """One capsule per moving link, fitted to its collision geometry: the axis is the principal
+    direction of the geometry's points (in the link frame), spanning their extent along it, and the
+    radius the largest distance of a point from the axis (so every point is covered). Meshes are
+    read with trimesh (scaled as the URDF says); links without collision geometry are skipped.
+    Ids run 1.. from base to tip."""
+    import trimesh
+
+    geom = pin.buildGeomFromUrdf(model, str(urdf), pin.COLLISION, package_dirs=[str(urdf.parent)])
+    points: dict[int, list[np.ndarray]] = {}
+    for obj in geom.geometryObjects:
+        pts = _shape_points(obj.geometry)
+        if pts is None and obj.meshPath:
+            try:
+                pts = trimesh.load(obj.meshPath, force="mesh").vertices * np.asarray(obj.meshScale)
+            except Exception:  # noqa: BLE001 - an unreadable mesh is skipped, not fatal
+                pts = None
+        if pts is None or obj.parentJoint == 0:
+            continue
+        P = obj.placement.rotation @ np.asarray(pts).T + obj.placement.translation[:, None]
+        points.setdefault(obj.parentJoint, []).append(P.T)
+    capsules = []
+    for joint in sorted(points):
+        frame = next(f for f in model.frames if f.parentJoint == joint and f.type == pin.FrameType.BODY)
+        P = np.vstack(points[joint])
+        P = (frame.placement.rotation.T @ (P - frame.placement.translation).T).T  # into the link frame
+        c = P.mean(axis=0)
+        w, V = np.linalg.eigh(np.cov((P - c).T))
+        e = V[:, -1]
+        t = (P - c) @ e
+        radial = np.linalg.norm((P - c) - np.outer(t, e), axis=1)
+        capsules.append({"id": len(capsules) + 1, "name": frame.name, "link": frame.name,
+                         "a": (c + t.min() * e).tolist(), "b": (c + t.max() * e).tolist(),
+                         "radius": float(radial.max())})
+    if not capsules:
+        raise ValueError(f"{urdf}: no collision geometry to fit capsules to (give --capsules FILE)")
+    return capsules

@@ -41,7 +41,7 @@ from .human import HumanPose
 from .safety import InvalidParameter, check_lambdas
 
 TASKS = ("home", "waypoints", "handover")
-ALGORITHMS = ("jssa", "ssa", "none")
+ALGORITHMS = ("jssa", "ssa", "none", "ssm", "cbf")
 SCENARIOS = Path(__file__).resolve().parent.parent / "assets" / "scenarios"
 
 
@@ -143,8 +143,9 @@ class _Reader:
         return rows
 
 
-def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
-    """Validate a parsed TOML document into a Scenario (raises ScenarioError)."""
+def parse_scenario(data: dict, source: str = "<scenario>", joint_range=None) -> Scenario:
+    """Validate a parsed TOML document into a Scenario (raises ScenarioError). `joint_range`
+    (lower, upper in deg) checks start postures and waypoints; the shipped arm's by default."""
     r = _Reader(source)
     r.table(data, "", {"name", "duration", "robot", "human", "obstacles", "safety"}, {"name", "duration", "human"})
     if not isinstance(data["name"], str) or not data["name"]:
@@ -156,7 +157,7 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
     if task not in TASKS:
         r.fail("robot.task", f"unknown task {task!r} (expected one of: {', '.join(TASKS)})")
     sc.task = task
-    lower, upper = joint_range_deg()
+    lower, upper = joint_range_deg() if joint_range is None else joint_range
     if "start" in robot:
         sc.start_deg = r.joints(robot["start"], "robot.start", lower, upper)
     if "segment_time" in robot:
@@ -203,7 +204,7 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
     return sc
 
 
-def load_scenario(path: Path | str) -> Scenario:
+def load_scenario(path: Path | str, joint_range=None) -> Scenario:
     """Read and validate a scenario file. A bare name ("approach_retreat") is looked up among the
     shipped scenarios."""
     p = Path(path)
@@ -220,7 +221,7 @@ def load_scenario(path: Path | str) -> Scenario:
         raise ScenarioError(f"{p}: not UTF-8 text ({e.reason} at byte {e.start})") from None
     except OSError as e:
         raise ScenarioError(f"{p}: cannot be read: {e.strerror or e}") from None
-    return parse_scenario(data, str(p))
+    return parse_scenario(data, str(p), joint_range)
 
 
 def _fmt(v: float) -> str:
