@@ -6,6 +6,7 @@ Entities (the paper's Fig. 6 plots, plus the 3D scene):
 
     /plots/distance, /plots/d_min, /plots/velocity (d-dot), /plots/acceleration (d-ddot),
     /plots/critical_link/robot, /plots/critical_link/human, /plots/active, /plots/phi,
+    /plots/replan/internal, /plots/replan/host (1 on the ticks of a replan),
     /plots/jerk/j1 .. j6 (deg/s^3), /plots/loop/... (server only),
     /world/robot/capsules, /world/human/capsules, /world/obstacles, /world/critical_pair
 """
@@ -28,6 +29,7 @@ if TYPE_CHECKING:  # pragma: no cover
 SCALAR_ENTITIES = [
     "/plots/distance", "/plots/velocity", "/plots/acceleration", "/plots/critical_link/robot",
     "/plots/critical_link/human", "/plots/active", "/plots/phi",
+    "/plots/replan/internal", "/plots/replan/host",
 ] + [f"/plots/jerk/j{i}" for i in range(1, 7)]
 
 ROBOT_COLOR = [245, 194, 33]
@@ -44,7 +46,8 @@ def blueprint() -> rrb.Blueprint:
         rrb.TimeSeriesView(origin="/plots", name="relative velocity d-dot (m/s)", contents=["/plots/velocity"]),
         rrb.TimeSeriesView(origin="/plots", name="relative acceleration d-ddot (m/s^2)", contents=["/plots/acceleration"]),
         rrb.TimeSeriesView(origin="/plots/critical_link", name="critical link id"),
-        rrb.TimeSeriesView(origin="/plots", name="JSSA active / phi", contents=["/plots/active", "/plots/phi"]),
+        rrb.TimeSeriesView(origin="/plots", name="JSSA active / phi / replans",
+                           contents=["/plots/active", "/plots/phi", "/plots/replan/**"]),
         rrb.TimeSeriesView(origin="/plots/jerk", name="joint jerk (deg/s^3)"),
     )
     return rrb.Blueprint(
@@ -91,6 +94,8 @@ def log_static_scene(rec: rr.RecordingStream, obstacles: "list[Obstacle]", d_min
     rec.log("/plots/critical_link/human", rr.SeriesLines(names="human link"), static=True)
     rec.log("/plots/active", rr.SeriesLines(names="active", colors=[[220, 30, 30]]), static=True)
     rec.log("/plots/phi", rr.SeriesLines(names="phi"), static=True)
+    rec.log("/plots/replan/internal", rr.SeriesPoints(names="internal replan", marker_sizes=[3.0]), static=True)
+    rec.log("/plots/replan/host", rr.SeriesPoints(names="host replan", marker_sizes=[3.0]), static=True)
     for i in range(6):
         rec.log(f"/plots/jerk/j{i + 1}", rr.SeriesLines(names=f"j{i + 1} (bound {jerk_bound_deg[i]:.0f})"), static=True)
 
@@ -118,6 +123,8 @@ def tick_scalars(tick: "Tick", d_min: float) -> dict[str, float]:
         "/plots/critical_link/human": float(tick.pair.agent_id),
         "/plots/active": 1.0 if tick.active else 0.0,
         "/plots/phi": tick.phi,
+        "/plots/replan/internal": 1.0 if tick.internal_replan else 0.0,
+        "/plots/replan/host": 1.0 if tick.host_replan else 0.0,
     }
     for i, j in enumerate(np.degrees(tick.u)):
         out[f"/plots/jerk/j{i + 1}"] = float(j)
@@ -166,6 +173,8 @@ def write_run(path: Path | str, log: "RunLog", robot, human_radii, obstacles, d_
         "/plots/critical_link/human": log.agent_id.astype(float),
         "/plots/active": log.active.astype(float),
         "/plots/phi": log.phi,
+        "/plots/replan/internal": log.internal_replan.astype(float),
+        "/plots/replan/host": log.host_replan.astype(float),
     }
     jerk = np.degrees(log.u)
     for i in range(jerk.shape[1]):

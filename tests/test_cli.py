@@ -126,7 +126,7 @@ def test_main_takes_the_algorithm_and_lambdas_from_the_scenario_safety_table(wri
     (lambda t: t.replace("duration = 1.2", "duration = nan"), "duration", "finite"),
     (lambda t: t.replace("[1.0, 0.75", "[0.0, 0.75"), "human.path[1]", "does not increase"),
     (lambda t: t.replace('task = "home"', 'task = "juggle"'), "robot.task", "unknown task"),
-    (lambda t: t + '[safety]\nalgorithm = "cbf"\n', "safety.algorithm", "unknown algorithm"),
+    (lambda t: t + '[safety]\nalgorithm = "mpc"\n', "safety.algorithm", "unknown algorithm"),
     (lambda t: t + '[[obstacles]]\ntype = "cone"\n', "obstacles[0].type", "'box' or 'capsule'"),
     (lambda t: t.replace("name = ", "# name = "), "name", "missing"),
 ])
@@ -174,7 +174,7 @@ def test_main_directory_as_scenario_exits_2_with_one_line(tmp_path, capsys):
 
 def test_main_unknown_algorithm_option_is_a_usage_error(short_scenario, capsys):
     with pytest.raises(SystemExit) as e:
-        main(["run", str(short_scenario), "--algo", "cbf"])
+        main(["run", str(short_scenario), "--algo", "mpc"])
     assert e.value.code == 2
     assert "invalid choice" in capsys.readouterr().err
 

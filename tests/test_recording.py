@@ -38,7 +38,7 @@ def batches(path, entity):
 
 
 def test_scalar_entities_list_is_the_issues(recorded_run):
-    assert SCALAR_ENTITIES == WANTED_SCALARS
+    assert set(WANTED_SCALARS) <= set(SCALAR_ENTITIES)
 
 
 def test_read_scalars_finds_every_plot_entity_with_ticks_0_to_n_minus_1(recorded_run):

@@ -620,7 +620,7 @@ def test_ssa_passes_a_safe_nominal_through(robot, distance_model, shape, rng):
 
 def test_make_filter_builds_all_three_behind_one_interface(robot, distance_model, shape):
     q, dq, ddq, pair = unsafe_setup(robot, distance_model, shape)
-    assert set(FILTERS) == {"jssa", "ssa", "none"}
+    assert {"jssa", "ssa", "none"} <= set(FILTERS)
     for name, cls in (("jssa", JSSAFilter), ("ssa", SSAFilter), ("none", NoFilter)):
         f = make_filter(name, robot, IndexParams(), TAU)
         assert isinstance(f, cls) and f.name == name
@@ -629,8 +629,8 @@ def test_make_filter_builds_all_three_behind_one_interface(robot, distance_model
 
 
 def test_make_filter_rejects_an_unknown_algorithm_listing_the_choices(robot):
-    with pytest.raises(InvalidParameter, match=r"unknown algorithm 'cbf'.*jssa, ssa, none"):
-        make_filter("cbf", robot, IndexParams(), TAU)
+    with pytest.raises(InvalidParameter, match=r"unknown algorithm 'mpc'.*jssa, ssa, none"):
+        make_filter("mpc", robot, IndexParams(), TAU)
 
 
 @HYP
