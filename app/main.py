@@ -1,7 +1,7 @@
 """`jssa-demo`: the interactive browser demo.
 
     jssa-demo [--host 127.0.0.1] [--port 8080] [--rerun-port 9090] [--rerun-grpc-port 9876]
-              [--no-rerun] [--scenario FILE] [--record] [--recordings DIR] [--algo jssa|ssa|none]
+              [--no-rerun] [--scenario FILE] [--record] [--recordings DIR] [--algo jssa|ssa|ssm|cbf|none]
 
 Open the printed address, drag the human toward the robot and watch the arm keep its distance;
 the rerun web viewer plots the distance, velocity, critical links and activity live.
@@ -16,6 +16,8 @@ import signal
 import sys
 import threading
 from pathlib import Path
+
+from jssa.scenario import ALGORITHMS
 
 EXIT_USAGE = 2
 
@@ -36,7 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", action="store_true", help="start a recording at once")
     p.add_argument("--recordings", metavar="DIR", default="recordings",
                    help="where recordings go (default ./recordings)")
-    p.add_argument("--algo", choices=("jssa", "ssa", "none"), default="jssa", help="safety filter at start (default jssa)")
+    p.add_argument("--algo", choices=ALGORITHMS, default="jssa", help="safety filter at start (default jssa)")
     return p
 
 

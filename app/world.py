@@ -14,10 +14,9 @@ from jssa.controller import Controller
 from jssa.human import HumanPose
 from jssa.robot import RobotModel
 from jssa.safety import IndexParams
-from jssa.scenario import SCENARIOS, Scenario, load_scenario
+from jssa.scenario import ALGORITHMS, SCENARIOS, Scenario, load_scenario  # noqa: F401 (re-exported)
 from jssa.simulation import controller_for
 
-ALGORITHMS = ("jssa", "ssa", "none")
 
 # GUI label -> the library's task name
 TASKS = {"home": "home", "pick-and-place": "waypoints", "handover": "handover"}

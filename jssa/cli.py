@@ -1,6 +1,6 @@
 """`jssa`: the headless command line.
 
-    jssa run SCENARIO.toml [--algo jssa|ssa|none] [--lambda1 F] [--lambda2 F] [--dmin F]
+    jssa run SCENARIO.toml [--algo jssa|ssa|ssm|cbf|none] [--lambda1 F] [--lambda2 F] [--dmin F]
              [--eta F] [--record PATH.rrd] [--json PATH]
     jssa sweep SCENARIO --lambda1 6 7 8 --lambda2 6 7 8 [--json PATH] [--markdown PATH]
     jssa compare SCENARIO --algos jssa ssa none [--png DIR] [--json PATH] [--markdown PATH]
@@ -181,7 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     bn = sub.add_parser("bench", help="step latency (median, p99, max) against the native library floor")
     bn.add_argument("--steps", type=int, default=20000, help="at least this many steps per algorithm")
-    bn.add_argument("--algos", nargs="+", choices=("jssa", "ssa"), default=["jssa", "ssa"])
+    bn.add_argument("--algos", nargs="+", choices=[a for a in ALGORITHMS if a != "none"], default=["jssa", "ssa"])
     bn.add_argument("--tau", type=float, default=0.008, help="sample time in s (0.001: the 1 kHz interface)")
     bn.add_argument("--json", metavar="PATH", default=None)
     bn.set_defaults(func=_bench)

@@ -114,6 +114,8 @@ class Controller:
         self.ddq = np.zeros(n)
         self.k = 0
         self.buffer.clear()
+        if hasattr(self.filter, "reset"):
+            self.filter.reset()
         self.velocity.reset()
         self.was_active = False
         self.host_due: float | None = 0.0

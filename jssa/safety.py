@@ -491,3 +491,8 @@ def make_filter(name: str, robot: RobotModel, params: IndexParams, tau: float) -
     if name not in FILTERS:
         raise InvalidParameter(f"unknown algorithm {name!r}: choose one of {', '.join(FILTERS)}")
     return FILTERS[name](robot, params, tau)
+
+
+# the baselines ssm and cbf live in jssa.baselines, which imports this module and ends with
+# FILTERS.update(ssm=SSMFilter, cbf=CBFFilter): imported last, so either import order works
+from . import baselines as _baselines  # noqa: E402,F401

@@ -14,7 +14,7 @@ wrong, in one line (`ScenarioError`).
     path = [[t, x, y, yaw], ...]        # s, m, m, rad: linear in between, held after the last
     right_hand = [[t, x, y, z], ...]    # optional world positions of the right hand (m)
     [safety]                            # optional defaults for the run (the CLI overrides them)
-    algorithm = "jssa"                  # jssa | ssa | none
+    algorithm = "jssa"                  # jssa | ssa | ssm | cbf | none
     lambda1 = 3.0
     lambda2 = 1.0
     d_min = 0.05
