@@ -204,11 +204,13 @@ class Controller:
         vel = self.velocity.update(segments, tau)
         hand_speed = float(np.linalg.norm(vel[2, 1]))
 
-        # host: the next plan when a task plan ran through untouched, or a plan when asked for
-        # (a replan request is answered after the host's delay)
+        # host: the next plan when a task plan ran through and reached its goal (a plan the
+        # filter changed is planned again toward the same goal), or a plan when asked for (a
+        # replan request is answered after the host's delay)
         host_replan = internal_replan = False
         if self.buffer.remaining == 0 and self.buffer.plan.goals and self.host_due is None:
-            if not self._plan_disturbed:
+            reached = np.max(np.abs(self.q - self.buffer.plan.goals[-1])) < np.radians(0.5) and at_rest(self.state, 1e-3)
+            if reached or not self._plan_disturbed:
                 self.task.finished_plan(self.buffer.plan)
             self.buffer.clear()
             self.host_due = t

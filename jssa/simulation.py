@@ -108,6 +108,8 @@ def run_scenario(scenario: Scenario, algorithm: str = "jssa", params: IndexParam
     wall = time.perf_counter() - wall0
     metrics = run_metrics(log, robot.limits, params.d_min, tau, goal)
     metrics["task_progress"] = ctrl.task.progress
+    if scenario.task == "waypoints":  # a loop has no final goal: the error says nothing there
+        metrics["final_joint_error_deg"] = None
     if scenario.task == "handover":
         metrics["tool_goal_error_m"] = float(ctrl.task.tool_error)
     metrics["realtime_factor"] = float(scenario.duration / wall) if wall > 0 else None
