@@ -214,7 +214,7 @@ class Controller:
                 self.task.finished_plan(self.buffer.plan)
             self.buffer.clear()
             self.host_due = t
-        if self.task.wants_replan(self.state, hand, hand_speed) and self.host_due is None:
+        if self.task.follows_hand and self.task.wants_replan(self.state, hand, hand_speed) and self.host_due is None:
             self.host_due = t + self.config.host_delay
         if self.host_due is not None and t >= self.host_due - 1e-12 and not self.was_active and not lost:
             # (a plan that arrives while the filter is acting waits until it lets go)

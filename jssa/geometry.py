@@ -196,7 +196,7 @@ class DistanceModel:
             a, b = human_segments[agent_id - 1]
             ab = b - a
             L2 = float(ab @ ab)
-            s = float(np.clip((H - a) @ ab / L2, 0.0, 1.0)) if L2 > 1e-12 else 0.0
+            s = min(max(float((H - a) @ ab) / L2, 0.0), 1.0) if L2 > 1e-12 else 0.0
             va, vb = human_velocity[agent_id - 1]
             vH = va + s * (vb - va)
         else:

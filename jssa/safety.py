@@ -346,7 +346,7 @@ class SafeControlQP:
             status = self.qp.solve()
             self.last_status = status
             if status == piqp.PIQP_SOLVED:
-                return np.clip(self.qp.result.x * sc, lo, hi), False
+                return np.minimum(np.maximum(self.qp.result.x * sc, lo), hi), False
         self._Gr[0, : self.n] = Lx
         self._h[0] = S
         self.relaxed.update(c=np.r_[c, 0.0], G=self._Gr, h_l=self._h,
@@ -434,7 +434,7 @@ class JSSAFilter(SafetyFilter):
     def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair) -> FilterOutput:
         L, S, phi, d_dot, d_ddot, delta = self.constraint_row(q, dq, ddq, pair)
         lo, hi = admissible_jerk(ddq, self.robot.limits, self.tau, q, dq)
-        u0 = np.clip(u_nom, lo, hi)
+        u0 = np.minimum(np.maximum(u_nom, lo), hi)  # (np.clip costs 3x more on 6-vectors)
         if float(L @ u0) >= S:
             return FilterOutput(u0, bool(np.any(u0 != u_nom)), False, pair.distance, d_dot, d_ddot, phi,
                                 float(np.linalg.norm(delta[3:6])), float(np.linalg.norm(delta[6:9])))

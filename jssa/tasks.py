@@ -17,6 +17,7 @@ def at_rest(x: np.ndarray, tol: float = 1e-6) -> bool:
 class Task:
     name = "task"
     done = False
+    follows_hand = False  # whether wants_replan needs to be asked every tick
 
     def __init__(self, robot: RobotModel, planner: JerkPlanner):
         self.robot = robot
@@ -96,6 +97,7 @@ class HandoverTask(Task):
     is still (speed below `still_speed`, m/s)."""
 
     name = "handover"
+    follows_hand = True
 
     def __init__(self, robot, planner, standoff=(0.0, 0.0, 0.3), replan_distance: float = 0.04,
                  done_tolerance: float = 0.02, still_speed: float = 0.05, segment_time: float = 2.0):
