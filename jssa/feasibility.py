@@ -40,25 +40,32 @@ jssa.safety.)
 
 Sampling the boundary (`sample_boundary_states`)
 -------------------------------------------------
-1. A lambda-independent "kinematic" draw, in fixed-size batches from the generator (so that two
-   calls with the same seed draw the same states whatever lambdas they place them for):
-   q uniform in the joint range; theta-dot_i uniform in +-speed_fraction v_max_i; theta-ddot_i
-   uniform in +-acc_fraction a_max_i; a robot capsule uniformly among `capsules`; a seed point
+1. A lambda-independent "kinematic" draw, in batches of BATCH from the generator (two calls
+   with the same seed and workspace draw the same states whatever lambdas they place them for):
+   (q_i, theta-dot_i, theta-ddot_i) of each joint uniform in [lower_i, upper_i] x
+   +-speed_fraction v_max_i x +-acc_fraction a_max_i, conditioned on the joint being able to
+   brake before its position limits and within its speed limit under some jerk of U (the
+   braking box of admissible_jerk is empty otherwise: such states are outside the set the
+   filter keeps invariant, never reached under it; viability is joint by joint, so the triples
+   that fail are redrawn alone, which is exact rejection sampling); a robot capsule uniformly
+   among `capsules`; a seed point
    uniform on its axis plus an offset uniform in direction and in length up to `offset_radius`.
    M is the closest point of the capsule axis to that seed point and e points from the seed
    point to M. Every point on the ray H = M - rho e (rho > 0) has M as its closest axis point,
    so moving H along it keeps the critical robot point fixed. A human capsule radius uniformly
    among the six of HumanShape; the human velocity uniform in direction and in speed on
    [0, human_speed_max] (m/s), zero acceleration (model (4)).
-   Rejected here: states from which some joint cannot brake before its position limit or within
-   its speed limit whatever the jerk (outside the set the braking box keeps invariant, so never
-   reached under the filter), and (if `min_gain` > 0) states whose G(x) < min_gain.
+   U itself (admissible_jerk, per state, as the filter calls it) is computed only for the
+   states that get placed; rejected then: a state whose U fails the braking check (none seen:
+   the joint draw above already conditions on it, on a 33-jerk grid) and, if `min_gain` is set,
+   one whose worst-case gain G(x) < min_gain.
 2. Placement on phi = 0. Along the ray, d-dot = e'dv is constant and d-ddot = s2 / rho + e'da with
    s2 = |dv|^2 - d-dot^2, so rho phi(rho) = 0 is the cubic
 
        -rho^3 + 2 r rho^2 + (d_min^2 - r^2 - lambda1 d-dot - lambda2 e'da) rho - lambda2 s2 = 0,
 
-   solved with numpy.roots and polished by Newton steps on phi. A root is kept if
+   solved as the eigenvalues of its companion matrix and polished by Newton steps on phi
+   (|phi| < PHI_TOL = 1e-9 m^2 after the polish). A root is kept if
    d = rho - r lies in [d_min, d_max] (the part of phi = 0 inside X_S: the states the invariance
    theorem can reach; d_max bounds "near the arm"); of two such roots one is taken at random.
    Rejected: no root in range, H below the floor (z < 0), or another robot capsule closer to H
@@ -96,10 +103,17 @@ per-state maximum of a_x + lambda1 b_x + lambda2 c_x, each term the per-state ve
 above), which is tighter and implied by (SC).
 
 The constants are the extremes over the sampled workspace (the kinematic draws of the same seed
-and workspace), not analytic bounds over the continuum: (SC) then implies that no sampled
-boundary state of that workspace violates (7), for any lambdas (the test checks it), and on the
-continuum it holds under the stated assumption that the sample attains the extremes (g_min is
-the one that matters; it falls to 0 at a singular direction, hence `min_gain`).
+and workspace), not analytic bounds over the continuum. (SC) therefore implies that no boundary
+state placed on those draws violates (7), for any lambdas (a theorem; the tests check it), and on
+the continuum it holds under the stated assumption that the draws attain the extremes. They do
+not quite: W, V, A and D creep up with more draws (on the certified workspace of the tests,
+4096 -> 25600 draws moves K = D + 3 V A / rho_min from 12.6 to 15.1 m/s^3), so quote (SC) with
+the constants of a large draw and keep a margin. g_min is the constant that decides whether (SC)
+can hold at all: it is <= 0 on the full workspace (a joint the braking box forces to brake may
+leave no jerk that helps, and the critical point may be unable to move along the normal), hence
+`min_gain`, which makes "G >= g0" part of the workspace's definition. Analytic bounds of A and D
+from the chain's link lengths exist but are an order of magnitude looser than the sampled
+extremes, and with them (SC) holds nowhere useful.
 """
 
 from __future__ import annotations
@@ -122,14 +136,27 @@ PHI_TOL = 1e-9
 """|phi| (m^2) a placed boundary state must meet after the Newton polish."""
 
 
+_DEFAULT_ROBOT: RobotModel | None = None
+
+
+def default_robot() -> RobotModel:
+    """The shipped LR Mate 200iD/7L (loaded once): what every function here uses for robot=None."""
+    global _DEFAULT_ROBOT
+    if _DEFAULT_ROBOT is None:
+        _DEFAULT_ROBOT = RobotModel()
+    return _DEFAULT_ROBOT
+
+
 # ---- the sampled workspace -----------------------------------------------------------------------
 @dataclass(frozen=True)
 class Workspace:
     """What `sample_boundary_states` draws from (see the module docstring, "Sampling").
 
-    capsules: robot capsule ids to put the critical point on; None = every capsule whose points
-        can move (this arm's base capsule lies on the J1 axis, J = 0 there, so (7) fails on it for
-        every approaching human whatever the lambdas; pass (1, 2, 3, 4, 5) to include it).
+    capsules: robot capsule ids to put the critical point on; None = every capsule whose axis
+        points can move (`mobile_capsules`). This arm's base capsule lies on the J1 axis, so
+        J = 0 on it and nothing the arm does changes d there: for a human walking straight at it
+        (d-ddot = 0) phi-dot = -2 d d-dot > 0 whatever the lambdas. Pass (1,) or
+        (1, 2, 3, 4, 5) to sample it anyway.
     speed_fraction, acc_fraction: |theta-dot_i| <= speed_fraction v_max_i and
         |theta-ddot_i| <= acc_fraction a_max_i, uniform.
     human_speed_max: bound of the human point speed (m/s), 1.6 = ISO 13855 walking speed.
@@ -189,14 +216,19 @@ def mobile_capsules(robot: RobotModel, probes: int = 8) -> list[int]:
 
 
 # ---- the kinematic draws (lambda-independent) ------------------------------------------------------
-def _viable(limits: Limits, q, dq, ddq, tau: float) -> np.ndarray:
-    """Elementwise: does U contain a jerk after which the joint can still brake before its
-    position limits and within its speed limit? admissible_jerk and the check it bisects on are
-    elementwise, so they take a whole batch at once, with `limits` arrays of the same shape
-    (tests check that this equals the per-state call)."""
-    lo, hi = admissible_jerk(ddq, limits, tau, q, dq)
-    return (_within_joint_limits(q, dq, ddq, lo, limits, tau, 0.0)
-            & _within_joint_limits(q, dq, ddq, hi, limits, tau, 0.0))
+def _viable(limits: Limits, q, dq, ddq, tau: float, grid: int = 33) -> np.ndarray:
+    """Elementwise over arrays of any shape (with `limits` arrays of that shape): is there a jerk
+    in the joint's jerk / next-acceleration box after which it can still brake before its
+    position limits and within its speed limit (jssa.safety._within_joint_limits, the test the
+    braking box of admissible_jerk bisects on)? Judged on `grid` jerks across the box; the
+    sampler then confirms every state with admissible_jerk itself."""
+    jmax, amax = limits.jerk, limits.acceleration
+    hi = np.minimum(jmax, np.maximum((amax - ddq) / tau, -jmax))
+    lo = np.maximum(-jmax, np.minimum((-amax - ddq) / tau, hi))
+    ok = np.zeros(np.shape(q), dtype=bool)
+    for t in np.linspace(0.0, 1.0, grid):
+        ok |= _within_joint_limits(q, dq, ddq, lo + t * (hi - lo), limits, tau, 0.0)
+    return ok
 
 
 def _limits_at(limits: Limits, shape, mask=None) -> Limits:
@@ -256,12 +288,15 @@ class KinematicStates:
     v_H: np.ndarray          # (n, 3) m/s
     radius_sum: np.ndarray   # (n,) m
     segments: np.ndarray     # (n, n_capsules, 2, 3) every robot capsule axis, world (m)
-    lo: np.ndarray           # (n, 6) U = [lo, hi] (rad/s^3)
+    lo: np.ndarray           # (n, 6) U = [lo, hi] (rad/s^3), filled by `ensure_U` (NaN before)
     hi: np.ndarray           # (n, 6)
     gain: np.ndarray         # (n,) G = max_{u in U} e'J u (m/s^3)
     root_pick: np.ndarray    # (n,) uniform on [0, 1): picks one of two roots
-    ok: np.ndarray           # (n,) bool, passed the lambda-independent checks
+    ok: np.ndarray           # (n,) bool, passed the lambda-independent geometric checks
     reason: np.ndarray       # (n,) str, why not ('' if ok)
+    u_known: np.ndarray      # (n,) bool, U computed
+    u_ok: np.ndarray         # (n,) bool, U is a valid braking box and G >= min_gain (once known)
+    u_reason: np.ndarray     # (n,) str, why not
 
     def __len__(self) -> int:
         return len(self.capsule)
@@ -294,7 +329,6 @@ def _closest_on_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndar
 def draw_kinematic_states(robot: RobotModel, n: int, rng: np.random.Generator, ws: Workspace) -> KinematicStates:
     """n lambda-independent candidates (step 1 of the module docstring). What is drawn from the
     generator depends on the draws alone, never on lambdas or placements."""
-    lim = robot.limits
     nq = robot.nq
     caps = ws.capsule_indices(robot)
     radii = HumanShape().radii
@@ -333,19 +367,37 @@ def draw_kinematic_states(robot: RobotModel, n: int, rng: np.random.Generator, w
         pij[k] = robot.data.oMi[joint].actInv(M)
         pk = robot.point_kinematics(q[k], dq[k], ddq[k], joint, pij[k])
         v_M[k], a_M[k], J[k], drift[k] = pk.v, pk.a, pk.J, pk.drift
-    lo, hi = admissible_jerk(ddq, lim, ws.tau, q, dq)
-    viable = (_within_joint_limits(q, dq, ddq, lo, lim, ws.tau, 0.0)
-              & _within_joint_limits(q, dq, ddq, hi, lim, ws.tau, 0.0)).all(axis=1)
-    reason[ok & ~viable] = "joint limits: cannot brake"
-    ok &= viable
-    g = np.einsum("nij,ni->nj", J, e)
-    gain = np.sum(np.maximum(g * hi, g * lo), axis=1)
-    if ws.min_gain is not None:
-        low = ok & (gain < ws.min_gain)
-        reason[low] = "gain below min_gain"
-        ok &= ~low
+    nan = np.full((n, nq), np.nan)
     return KinematicStates(q, dq, ddq, capsule, agent, p_M, pij, e, v_M, a_M, J, drift, v_H, radius_sum,
-                           segments, lo, hi, gain, root_pick, ok, reason)
+                           segments, nan.copy(), nan.copy(), np.full(n, np.nan), root_pick, ok, reason,
+                           np.zeros(n, dtype=bool), np.zeros(n, dtype=bool), np.full(n, "", dtype=object))
+
+
+def ensure_U(robot: RobotModel, kin: KinematicStates, idx, ws: Workspace) -> None:
+    """Fill in U (admissible_jerk, one state at a time, exactly as the filter calls it), the gain
+    G and u_ok for the states idx of kin (in place; those already known are skipped). U is
+    lambda-independent but costs more than the rest of a draw, so it is computed only for the
+    states that get placed (and for all of them by `sufficient_condition`)."""
+    lim = robot.limits
+    for k in np.atleast_1d(idx):
+        k = int(k)
+        if kin.u_known[k]:
+            continue
+        kin.u_known[k] = True
+        if not kin.ok[k]:
+            continue
+        q, dq, ddq = kin.q[k], kin.dq[k], kin.ddq[k]
+        lo, hi = admissible_jerk(ddq, lim, ws.tau, q, dq)
+        kin.lo[k], kin.hi[k] = lo, hi
+        g = kin.J[k].T @ kin.e[k]
+        kin.gain[k] = float(np.sum(np.maximum(g * hi, g * lo)))
+        if not (_within_joint_limits(q, dq, ddq, lo, lim, ws.tau, 0.0).all()
+                and _within_joint_limits(q, dq, ddq, hi, lim, ws.tau, 0.0).all()):
+            kin.u_reason[k] = "joint limits: cannot brake"
+        elif ws.min_gain is not None and kin.gain[k] < ws.min_gain:
+            kin.u_reason[k] = "gain below min_gain"
+        else:
+            kin.u_ok[k] = True
 
 
 class KinematicPool:
@@ -451,21 +503,27 @@ def place_on_boundary(kin: KinematicStates, params: IndexParams, ws: Workspace, 
 
 
 def sample_boundary_states(
-    robot: RobotModel, params: IndexParams, n: int, rng: np.random.Generator, human_speed_max: float = 1.6,
+    robot: RobotModel | None, params: IndexParams, n: int, rng: np.random.Generator, human_speed_max: float | None = None,
     *, workspace: Workspace | None = None, pool: KinematicPool | None = None, max_draws: int | None = None,
     **workspace_fields,
 ) -> BoundaryStates:
     """n random states on phi = 0 (module docstring, "Sampling the boundary").
 
-    The workspace is `workspace` (default Workspace()) with `human_speed_max` and any other
-    Workspace field given as a keyword (speed_fraction=..., capsules=..., d_max=...). Kinematic
+    The workspace is `workspace` (default Workspace(): full joint limits, human <= 1.6 m/s,
+    d <= 1.5 m) with `human_speed_max` (m/s; None keeps the workspace's, 1.6 by default) and any
+    other Workspace field given as a keyword (speed_fraction=..., capsules=..., d_max=...). Kinematic
     states are drawn from `rng` in batches of BATCH until n have been placed (or `max_draws`,
     default 200 n, is reached: then fewer are returned). `pool` reuses the draws of another call
     (same seed and workspace): what `feasibility_grid` does. `rejected` counts every reason.
     """
     check_lambdas(params.lambda1, params.lambda2)
+    robot = robot if robot is not None else default_robot()
+    if n < 1:
+        raise ValueError(f"n = {n}: ask for at least one boundary state")
     ws = workspace if workspace is not None else Workspace()
-    ws = replace(ws, human_speed_max=human_speed_max, **workspace_fields)
+    if human_speed_max is not None:
+        workspace_fields["human_speed_max"] = human_speed_max
+    ws = replace(ws, **workspace_fields)
     if pool is None:
         pool = KinematicPool(robot, rng, ws)
     elif pool.ws != ws:
@@ -476,6 +534,11 @@ def sample_boundary_states(
         kin = pool.batch(i)
         i += 1
         mask, p_H, rho, reasons = place_on_boundary(kin, params, ws, robot)
+        placed = np.flatnonzero(mask)
+        ensure_U(robot, kin, placed, ws)
+        bad_u = placed[~kin.u_ok[placed]]
+        mask[bad_u] = False
+        reasons[bad_u] = kin.u_reason[bad_u]
         for rsn in reasons[~mask]:
             rejected[rsn] = rejected.get(rsn, 0) + 1
         idx = np.flatnonzero(mask)[: n - got]
@@ -602,26 +665,38 @@ def _clusters(info: list[dict], viol: np.ndarray) -> dict:
 
 
 def _summary(clusters: dict, share: float, n_viol: int, per_capsule: dict) -> str:
+    """One line: do the violations cluster near singularities, at the workspace edge, at speed?
+    A factor is named when the violation share in its worst decile is at least twice the overall
+    share (the deciles hold ~10 % of the samples each, so with few violations this is noisy)."""
     if n_viol == 0:
         return "no sampled boundary state violates (7)"
-    parts = [f"{n_viol} violations ({100 * share:.2f} %)"]
 
     def rr(key, end):
         c = clusters.get(key)
-        if not c or c["overall"] == 0:
+        if not c or c["overall"] == 0 or not math.isfinite(c[end]):
             return float("nan")
         return c[end] / c["overall"]
 
-    sing = max(rr("sigma_min_tool", "lowest_decile"), rr("sigma_min_point", "lowest_decile"))
-    edge = rr("edge_distance", "lowest_decile")
-    gain = rr("gain", "lowest_decile")
-    speed = max(rr("robot_point_speed", "highest_decile"), rr("drift_norm", "highest_decile"))
-    parts.append(("cluster near singularities" if sing >= 2 else "do not cluster near singularities")
-                 + f" (lowest decile of sigma_min: {sing:.1f}x the overall share)")
-    parts.append(("cluster at the workspace edge" if edge >= 2 else "do not cluster at the workspace edge")
-                 + f" (lowest decile of edge distance: {edge:.1f}x)")
-    parts.append(f"lowest decile of the worst-case gain G: {gain:.1f}x; highest decile of the point speed / "
-                 f"jerk drift: {speed:.1f}x")
+    factors = {
+        "near an arm singularity (lowest decile of sigma_min of the tool Jacobian)": rr("sigma_min_tool", "lowest_decile"),
+        "where the critical point can hardly move along the normal (lowest decile of |J'e|)": rr("directional_gain", "lowest_decile"),
+        "where U leaves little helpful jerk (lowest decile of G)": rr("gain", "lowest_decile"),
+        "near the wrist singularity (lowest decile of |sin q5|)": rr("sin_q5", "lowest_decile"),
+        "at the workspace edge (lowest decile of the wrist centre's distance to it)": rr("edge_distance", "lowest_decile"),
+        "far from the J1 axis (highest decile of the wrist centre's reach)": rr("reach_j1", "highest_decile"),
+        "at high joint speed (highest decile of the jerk drift)": rr("drift_norm", "highest_decile"),
+        "with a fast human (highest decile of its speed)": rr("human_speed", "highest_decile"),
+    }
+    named = [f"{k}: {v:.1f}x" for k, v in sorted(factors.items(), key=lambda kv: -np.nan_to_num(kv[1])) if v >= 2.0]
+    parts = [f"{n_viol} violations ({100 * share:.2f} %)"]
+    parts.append("they cluster " + "; ".join(named) if named else
+                 "no location factor reaches twice the overall share in its worst decile")
+    def top(keys):
+        vals = [factors[k] for k in keys if math.isfinite(factors[k])]
+        return f"{max(vals):.1f}x" if vals else "n/a"
+
+    keys = list(factors)
+    parts.append(f"singularity factors up to {top(keys[:4])}, workspace-edge factors up to {top(keys[4:6])}")
     worst = max(per_capsule.items(), key=lambda kv: kv[1]["share"])
     parts.append(f"worst capsule {worst[0]} ({100 * worst[1]['share']:.1f} % of its samples)")
     return "; ".join(parts)
@@ -645,6 +720,7 @@ def _evaluate(robot: RobotModel, bs: BoundaryStates, n_worst: int) -> dict:
         "lambda1": bs.params.lambda1, "lambda2": bs.params.lambda2, "d_min": bs.params.d_min,
         "samples": n, "draws": bs.draws, "rejected": dict(bs.rejected),
         "violations": int(viol.sum()), "share": share, "share_ci95": _wilson(int(viol.sum()), n),
+        "violations_approaching": int((viol & (bs.d_dot < 0)).sum()),
         "max_phi_dot_min": float(val.max()) if n else float("nan"),
         "max_abs_phi": float(np.max(np.abs(bs.phi))) if n else 0.0,
         "worst": worst, "per_capsule": per_capsule, "clusters": clusters,
@@ -652,7 +728,7 @@ def _evaluate(robot: RobotModel, bs: BoundaryStates, n_worst: int) -> dict:
     }
 
 
-def verify_index(robot: RobotModel, params: IndexParams, samples: int = 2000, seed: int = 0,
+def verify_index(robot: RobotModel | None, params: IndexParams, samples: int = 2000, seed: int = 0,
                  workspace: Workspace | None = None, n_worst: int = 10) -> dict:
     """Condition (7) by sampling: `samples` boundary states of `workspace` (default Workspace())
     drawn from numpy's default_rng(seed); the share where no admissible jerk gives phi-dot <= 0
@@ -660,19 +736,21 @@ def verify_index(robot: RobotModel, params: IndexParams, samples: int = 2000, se
     share per robot capsule, the violation share in the lowest / highest decile of each location
     indicator (`clusters`) and a one-line `summary`. JSON-serialisable."""
     ws = workspace if workspace is not None else Workspace()
-    bs = sample_boundary_states(robot, params, samples, np.random.default_rng(seed), ws.human_speed_max, workspace=ws)
+    robot = robot if robot is not None else default_robot()
+    bs = sample_boundary_states(robot, params, samples, np.random.default_rng(seed), workspace=ws)
     out = _evaluate(robot, bs, n_worst)
     out["seed"] = seed
     out["workspace"] = asdict(ws)
     return out
 
 
-def feasibility_grid(robot: RobotModel, lambda1s, lambda2s, samples: int = 500, seed: int = 0,
+def feasibility_grid(robot: RobotModel | None, lambda1s, lambda2s, samples: int = 500, seed: int = 0,
                      workspace: Workspace | None = None, d_min: float = 0.05) -> np.ndarray:
     """Violation share of (7) for each pair: out[i, j] for (lambda1s[i], lambda2s[j]). Every pair
     is placed on the same kinematic draws (one seed). Pairs the theory forbids (complex roots,
     lambda2 > lambda1^2 / 4) are NaN."""
     ws = workspace if workspace is not None else Workspace()
+    robot = robot if robot is not None else default_robot()
     pool = KinematicPool(robot, np.random.default_rng(seed), ws)
     out = np.full((len(lambda1s), len(lambda2s)), np.nan)
     for i, l1 in enumerate(lambda1s):
@@ -681,14 +759,14 @@ def feasibility_grid(robot: RobotModel, lambda1s, lambda2s, samples: int = 500, 
                 p = IndexParams(d_min=d_min, lambda1=float(l1), lambda2=float(l2))
             except ValueError:
                 continue
-            bs = sample_boundary_states(robot, p, samples, pool.rng, ws.human_speed_max, workspace=ws, pool=pool)
+            bs = sample_boundary_states(robot, p, samples, pool.rng, workspace=ws, pool=pool)
             val, _ = phi_dot_min(bs)
             out[i, j] = float((val > 0).mean()) if len(val) else np.nan
     return out
 
 
 # ---- the sufficient condition ------------------------------------------------------------------------
-def _pointwise_terms(kin: KinematicStates, d_min: float, d_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def bound_terms(kin: KinematicStates, d_min: float, d_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per kinematic state x: a_x, b_x, c_x with min_u phi-dot <= a_x + lambda1 b_x + lambda2 c_x at
     every placement of x on phi = 0 with d in [d_min, d_max] (module docstring, the derivation of (SC))."""
     r = kin.radius_sum
@@ -706,7 +784,15 @@ def _pointwise_terms(kin: KinematicStates, d_min: float, d_max: float) -> tuple[
     return a, b, c
 
 
-def sufficient_condition(robot: RobotModel, params: IndexParams, draws: int = 4096, seed: int = 0,
+def phi_dot_upper_bound(bs: BoundaryStates, d_max: float) -> np.ndarray:
+    """a_x + lambda1 b_x + lambda2 c_x (`bound_terms`) at each boundary state: an upper bound of
+    `phi_dot_min` that depends on the placement only through d <= d_max (tests check it)."""
+    p = bs.params
+    a, b, c = bound_terms(bs.kin, p.d_min, d_max)
+    return a + p.lambda1 * b + p.lambda2 * c
+
+
+def sufficient_condition(robot: RobotModel | None, params: IndexParams, draws: int = 4096, seed: int = 0,
                          workspace: Workspace | None = None) -> tuple[bool, float, dict]:
     """The sufficient condition (SC) of the module docstring for params' lambdas on a workspace.
 
@@ -723,9 +809,14 @@ def sufficient_condition(robot: RobotModel, params: IndexParams, draws: int = 40
     g_min <= D + 3 V A / rho_min: then (SC) holds for no pair on this workspace).
     """
     ws = workspace if workspace is not None else Workspace()
+    robot = robot if robot is not None else default_robot()
     pool = KinematicPool(robot, np.random.default_rng(seed), ws)
-    kin = pool.states(max(1, math.ceil(draws / pool.batch_size)))
-    kin = kin.take(np.flatnonzero(kin.ok))
+    n_batches = max(1, math.ceil(draws / pool.batch_size))
+    for i in range(n_batches):
+        b = pool.batch(i)
+        ensure_U(robot, b, np.arange(len(b)), ws)
+    kin = pool.states(n_batches)
+    kin = kin.take(np.flatnonzero(kin.ok & kin.u_ok))
     l1, l2, dmin, dmax = params.lambda1, params.lambda2, params.d_min, ws.d_max
     dv = kin.v_M - kin.v_H
     W = float(np.max(np.maximum(-np.einsum("ij,ij->i", kin.e, dv), 0.0)))
@@ -738,7 +829,7 @@ def sufficient_condition(robot: RobotModel, params: IndexParams, draws: int = 40
     K = D + 3.0 * V * A / rho_min
     lhs_w = W * (2.0 * dmax + 3.0 * (dmax ** 2 - dmin ** 2) / (dmax + r_min))
     margin = l2 * (g_min - K) - lhs_w - l1 * A
-    a, b, c = _pointwise_terms(kin, dmin, dmax)
+    a, b, c = bound_terms(kin, dmin, dmax)
     margin_pw = -float(np.max(a + l1 * b + l2 * c))
     lambda2_required = (lhs_w + l1 * A) / (g_min - K) if g_min > K else math.inf
     smallest = None
