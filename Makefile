@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test venv clean bench
+.PHONY: demo test venv clean report
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -20,6 +20,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+report: $(STAMP)
+	$(BIN)/pip install -q -e '.[report]'
+	$(BIN)/jssa report --out docs
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis

@@ -6,6 +6,8 @@
     jssa compare SCENARIO --algos jssa ssa none [--png DIR] [--json PATH] [--markdown PATH]
     jssa bench [--steps N] [--tau S] [--json PATH]
     jssa campaign --episodes N --algos jssa ssa none [--workers K] [--seed S] [--vmax V] [--json PATH]
+    jssa verify-index [--lambda1 F --lambda2 F] [--samples N] [--grid] [--json PATH]
+    jssa report [--out docs]
 """
 
 from __future__ import annotations
@@ -137,6 +139,47 @@ def _campaign(args) -> int:
     return 0
 
 
+def _verify(args) -> int:
+    from .feasibility import Workspace, feasibility_grid, sufficient_condition, verify_index
+
+    ws = Workspace(speed_fraction=args.speed_fraction, acc_fraction=args.acc_fraction,
+                   human_speed_max=args.human_speed, d_max=args.d_max)
+    params = IndexParams(d_min=args.dmin, lambda1=args.lambda1, lambda2=args.lambda2)
+    res = verify_index(None, params, args.samples, args.seed, ws)
+    holds, margin, _ = sufficient_condition(None, params, seed=args.seed, workspace=ws)
+    print(f"condition (7), lambda1 = {params.lambda1:g}, lambda2 = {params.lambda2:g}: "
+          f"{100 * res['share']:.2f}% of {res['samples']} sampled boundary states have no admissible jerk "
+          f"with phi-dot <= 0 (95% interval {100 * res['share_ci95'][0]:.2f}-{100 * res['share_ci95'][1]:.2f}%)")
+    print(f"  {res['summary']}")
+    print(f"  sufficient condition: {'holds' if holds else 'does not hold'} (margin {margin:.3g})")
+    out = {"verify": res, "sufficient_condition": {"holds": bool(holds), "margin": float(margin)}}
+    if args.grid:
+        l1s, l2s = args.grid_lambda1, args.grid_lambda2
+        grid = feasibility_grid(None, l1s, l2s, args.samples, args.seed, ws, args.dmin)
+        print("violation share, rows lambda2, columns lambda1 (- : complex roots, not allowed)")
+        print("        " + " ".join(f"{v:>7g}" for v in l1s))
+        for j, l2 in enumerate(l2s):
+            print(f"{l2:>7g} " + " ".join("      -" if np.isnan(grid[i, j]) else f"{100 * grid[i, j]:6.1f}%"
+                                         for i in range(len(l1s))))
+        out["grid"] = {"lambda1": list(l1s), "lambda2": list(l2s),
+                       "share": [[None if np.isnan(v) else float(v) for v in row] for row in grid]}
+    _write(args.json, json.dumps(out, indent=2, default=float) + "\n", "results")
+    return 0
+
+
+def _report(args) -> int:
+    from .report import make_report
+
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        print("jssa: error: the report needs matplotlib (pip install -e '.[report]')", file=sys.stderr)
+        return EXIT_USAGE
+    make_report(args.out, feasibility_samples=args.samples, workers=args.workers)
+    print(f"report: {Path(args.out) / 'results.md'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="jssa", description="Jerk-based safe set algorithm on a FANUC LR Mate 200iD/7L, headless.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -197,6 +240,28 @@ def build_parser() -> argparse.ArgumentParser:
     ca.add_argument("--json", metavar="PATH", default=None)
     ca.add_argument("--markdown", metavar="PATH", default=None)
     ca.set_defaults(func=_campaign)
+
+    vi = sub.add_parser("verify-index", help="check the feasibility condition (7) by sampling boundary states")
+    vi.add_argument("--lambda1", type=float, default=3.0)
+    vi.add_argument("--lambda2", type=float, default=1.0)
+    vi.add_argument("--dmin", type=float, default=0.05)
+    vi.add_argument("--samples", type=int, default=2000)
+    vi.add_argument("--seed", type=int, default=0)
+    vi.add_argument("--speed-fraction", type=float, default=1.0, help="joint speeds sampled up to this share of the limits")
+    vi.add_argument("--acc-fraction", type=float, default=1.0, help="joint accelerations up to this share of the limits")
+    vi.add_argument("--human-speed", type=float, default=1.6, help="largest human point speed (m/s)")
+    vi.add_argument("--d-max", type=float, default=1.5, help="largest distance of a boundary state (m)")
+    vi.add_argument("--grid", action="store_true", help="also the map of which (lambda1, lambda2) pass")
+    vi.add_argument("--grid-lambda1", type=float, nargs="+", default=[1.0, 2.0, 3.0, 4.0, 6.0, 8.0])
+    vi.add_argument("--grid-lambda2", type=float, nargs="+", default=[0.1, 0.5, 1.0, 2.0, 4.0, 8.0])
+    vi.add_argument("--json", metavar="PATH", default=None)
+    vi.set_defaults(func=_verify)
+
+    rp = sub.add_parser("report", help="regenerate docs/results.md and its figures (make report)")
+    rp.add_argument("--out", default="docs")
+    rp.add_argument("--samples", type=int, default=2000, help="boundary samples per feasibility cell")
+    rp.add_argument("--workers", type=int, default=None)
+    rp.set_defaults(func=_report)
     return p
 
 

@@ -29,7 +29,9 @@ def _trend(cells: list[dict], key: str, along: str, fixed: str, increasing: bool
     return holds, len(rows), notes
 
 
-def make_report(out: Path | str = "docs", feasibility_samples: int = 2000, workers: int | None = None) -> dict:
+def make_report(out: Path | str = "docs", feasibility_samples: int = 2000, workers: int | None = None,
+                lambdas=LAMBDAS, grid=((1.0, 2.0, 3.0, 4.0, 6.0, 8.0), (0.1, 0.5, 1.0, 2.0, 4.0, 8.0))) -> dict:
+    """Run the experiments and write out/results.json, out/results.md and out/figures/*.png."""
     out = Path(out)
     fig = out / "figures"
     fig.mkdir(parents=True, exist_ok=True)
@@ -37,7 +39,7 @@ def make_report(out: Path | str = "docs", feasibility_samples: int = 2000, worke
     handover = str(SCENARIOS / "handover.toml")
     results: dict = {}
 
-    cells = sweep(approach, LAMBDAS, LAMBDAS, workers=workers, progress=False)
+    cells = sweep(approach, lambdas, lambdas, workers=workers, progress=False)
     results["table_i"] = cells
     runs = compare(approach, ["jssa", "ssa", "none"], IndexParams(), workers=workers, progress=False)
     results["comparison"] = runs
@@ -51,10 +53,11 @@ def make_report(out: Path | str = "docs", feasibility_samples: int = 2000, worke
     try:
         from .feasibility import feasibility_grid, verify_index
 
-        grid_l1, grid_l2 = [1.0, 2.0, 3.0, 4.0, 6.0, 8.0], [0.1, 0.5, 1.0, 2.0, 4.0, 8.0]
+        grid_l1, grid_l2 = [float(v) for v in grid[0]], [float(v) for v in grid[1]]
         shares = np.asarray(feasibility_grid(None, grid_l1, grid_l2, feasibility_samples, 0), dtype=float)
         default = verify_index(None, IndexParams(), feasibility_samples, 0)
-        results["feasibility"] = {"lambda1": grid_l1, "lambda2": grid_l2, "violation_share": shares.tolist(),
+        results["feasibility"] = {"lambda1": grid_l1, "lambda2": grid_l2, "samples": feasibility_samples,
+                                  "violation_share": [[None if np.isnan(v) else float(v) for v in row] for row in shares],
                                   "default": {k: v for k, v in default.items() if isinstance(v, (int, float, str))}}
     except ImportError:
         results["feasibility"] = None
@@ -114,8 +117,20 @@ def render(results: dict) -> str:
         md += ["Share of sampled boundary states (phi = 0) where no admissible jerk gives phi-dot <= 0:", "",
                "| lambda2 \\ lambda1 | " + " | ".join(f"{v:g}" for v in l1s) + " |", "|---|" + "---|" * len(l1s)]
         for j, l2 in enumerate(l2s):
-            md.append(f"| {l2:g} | " + " | ".join("-" if share[i][j] is None or np.isnan(share[i][j]) else
-                                                    f"{100 * share[i][j]:.1f}%" for i in range(len(l1s))) + " |")
+            md.append(f"| {l2:g} | " + " | ".join("-" if share[i][j] is None else f"{100 * share[i][j]:.1f}%"
+                                                    for i in range(len(l1s))) + " |")
+        d = feas["default"]
+        md += ["", f"({feas['samples']} boundary states per cell, joint speeds and accelerations up to their limits, "
+               "a person up to 1.6 m/s; `-`: complex roots, refused.) For the defaults (3, 1): "
+               f"{100 * d['share']:.1f}% of the sampled boundary states have no admissible jerk that makes "
+               f"phi-dot <= 0; {d['summary']}.", "",
+               "The paper verified (7) by sampling for its defaults; on our arm, at its full speed and "
+               "acceleration limits, it does not hold everywhere: the violations are states where the arm "
+               "already moves fast and the jerk drift of its own motion outweighs what the jerk bound can "
+               "undo, and points that can barely move along the normal. At half the limits (the planner's "
+               "speed scale) the share falls to a few percent (`jssa verify-index --speed-fraction 0.5 "
+               "--acc-fraction 0.5`). The sufficient condition in the README certifies lambda2 >= 2.42 + 0.091 "
+               "lambda1 for an arm nearly at rest."]
         md.append("")
     else:
         md += ["(not computed: `jssa.feasibility` is not available in this build)", ""]
