@@ -79,11 +79,14 @@ def render(results: dict) -> str:
     h2, n2, notes2 = _trend(cells, "active_duration_s", "lambda1", "lambda2", True)
     h3, n3, notes3 = _trend(cells, "min_distance", "lambda2", "lambda1", False)
     h4, n4, notes4 = _trend(cells, "first_trigger_s", "lambda1", "lambda2", False)
+    h5, n5, notes5 = _trend(cells, "mean_critical_acceleration", "lambda2", "lambda1", False)
     md += [f"- Larger lambda1 gives a larger minimum distance in {h1} of {n1} rows "
            f"({'; '.join(notes1)}).",
            f"- Larger lambda1 gives a longer active duration in {h2} of {n2} rows ({'; '.join(notes2)}).",
            f"- Larger lambda1 triggers earlier in {h4} of {n4} rows ({'; '.join(notes4)}).",
            f"- Larger lambda2 gives a smaller minimum distance in {h3} of {n3} columns ({'; '.join(notes3)}).",
+           f"- Larger lambda2 gives a smaller mean critical acceleration in {h5} of {n5} columns "
+           f"({'; '.join(notes5)}).",
            "",
            "Why ours differ from the paper's: our person is not theirs (a scripted 0.6 m/s walk that "
            "stops 0.72 m from the base, close enough that an unguarded arm is touched); the original "
