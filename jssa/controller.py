@@ -68,11 +68,14 @@ class Controller:
 
     def __init__(self, robot: RobotModel, task: Task | str = "home", config: ControllerConfig | None = None,
                  obstacles: list[Obstacle] = (), human_shape: HumanShape | None = None,
-                 start: np.ndarray | None = None, waypoints=None, segment_time: float = 1.0):
+                 start: np.ndarray | None = None, waypoints=None, segment_time: float = 1.0, people: int = 1):
         self.robot = robot
         self.config = config or ControllerConfig()
         self.human_shape = human_shape or HumanShape()
-        self.distance = DistanceModel(robot, self.human_shape.radii, obstacles)
+        if people < 1:
+            raise ValueError(f"people = {people}: at least one person")
+        self.people = people
+        self.distance = DistanceModel(robot, self.human_shape.radii, obstacles, people)
         self.planner = JerkPlanner(robot.limits, self.config.tau, robot.plan_speed_scale, robot.min_segment_time)
         self.task = task if isinstance(task, Task) else make_task(task, robot, self.planner, waypoints, segment_time)
         self.filter = self._make_filter(self.config.algorithm, self.config.params)
@@ -125,9 +128,9 @@ class Controller:
         self.host_replans = 0
         self._plan_disturbed = False
         self.last_error: str | None = None
-        self._pose: HumanPose | None = None
+        self._poses: list[HumanPose | None] = [None] * self.people
         self._since_pose = 0.0
-        self._jumped: tuple[HumanPose, int] | None = None
+        self._jumped: list[tuple[HumanPose, int] | None] = [None] * self.people
         self.tracking_lost = False
         self.refused_poses = 0
 
@@ -149,47 +152,49 @@ class Controller:
             self.last_error = str(e)
 
     # ---- one tick -----------------------------------------------------------------------------
-    def _accept(self, pose: HumanPose | None) -> HumanPose | None:
-        """The pose to use this tick, or None while tracking has never started. A missing, non-finite
-        or jumping sample is not used (the last good pose is held) and is counted; a jump that the
-        next `reacquire_ticks` samples confirm is taken as the person's new place."""
+    def _accept_one(self, p: int, pose: HumanPose | None) -> bool:
+        """Person p's new sample, if it can be trusted: finite, and no jump of more than
+        `max_jump` unless the next `reacquire_ticks` samples confirm it (then it is the person's
+        new place). Returns whether the sample was taken; a refused one is counted."""
         cfg = self.config
-        if pose is not None:
-            vals = [pose.x, pose.y, pose.yaw] + ([] if pose.right_hand is None else list(np.ravel(pose.right_hand)))
-            if len(vals) not in (3, 6) or not all(math.isfinite(float(v)) for v in vals):
+        vals = [pose.x, pose.y, pose.yaw] + ([] if pose.right_hand is None else list(np.ravel(pose.right_hand)))
+        if len(vals) not in (3, 6) or not all(math.isfinite(float(v)) for v in vals):
+            self.refused_poses += 1
+            return False
+        last = self._poses[p]
+        if last is not None and math.hypot(pose.x - last.x, pose.y - last.y) > cfg.max_jump:
+            c = self._jumped[p]
+            count = c[1] + 1 if c is not None and math.hypot(pose.x - c[0].x, pose.y - c[0].y) < 0.05 else 1
+            self._jumped[p] = (pose if count == 1 else c[0], count)
+            if count < cfg.reacquire_ticks:
                 self.refused_poses += 1
-                pose = None
-        if pose is not None and self._pose is not None:
-            jump = math.hypot(pose.x - self._pose.x, pose.y - self._pose.y)
-            if jump > cfg.max_jump:
-                c = self._jumped
-                if c is not None and math.hypot(pose.x - c[0].x, pose.y - c[0].y) < 0.05:
-                    self._jumped = (c[0], c[1] + 1)
-                else:
-                    self._jumped = (pose, 1)
-                if self._jumped[1] < cfg.reacquire_ticks:
-                    self.refused_poses += 1
-                    pose = None
-                else:
-                    self.velocity.reset()
-            else:
-                self._jumped = None
-        if pose is not None:
-            self._pose = pose
-            self._since_pose = 0.0
-        else:
-            self._since_pose += cfg.tau
-        return self._pose
+                return False
+            self.velocity.reset()
+        self._jumped[p] = None
+        self._poses[p] = pose
+        return True
 
-    def step(self, pose: HumanPose | None) -> Tick:
+    def _accept(self, poses) -> list[HumanPose | None]:
+        """The poses to use this tick (the last good one of each person is held)."""
+        if poses is None:
+            self._since_pose += self.config.tau
+            return self._poses
+        poses = [poses] if isinstance(poses, HumanPose) else list(poses)
+        if len(poses) != self.people:
+            raise ValueError(f"{len(poses)} human poses for a controller of {self.people} people")
+        fresh = [self._accept_one(p, pose) for p, pose in enumerate(poses)]
+        self._since_pose = 0.0 if any(fresh) else self._since_pose + self.config.tau
+        return self._poses
+
+    def step(self, pose: HumanPose | list[HumanPose] | None) -> Tick:
         """One tick: human estimate, host, buffer, critical pair, safety filter, integration,
-        replan logic. `pose` None means no new sample this tick (the last good one is held)."""
+        replan logic. `pose`: the person's (or each person's) new pose; None means no new sample
+        this tick (the last good ones are held)."""
         t0 = time.perf_counter()
         tau = self.config.tau
         t = self.k * tau
-        pose = self._accept(pose)
-        if pose is None:
-            pose = HumanPose(1e3, 0.0, 0.0)  # nobody tracked yet: far away
+        poses = [p if p is not None else HumanPose(1e3 + 10.0 * i, 0.0, 0.0)  # not tracked yet: far away
+                 for i, p in enumerate(self._accept(pose))]
         lost = self._since_pose > self.config.tracking_timeout
         if lost and not self.tracking_lost:
             self._load_stop()       # tracking lost: a bounded-jerk stop, and no host plans
@@ -197,10 +202,14 @@ class Controller:
         elif self.tracking_lost and not lost:
             self.host_due = t + self.config.host_delay  # poses are back: plan the task again
         self.tracking_lost = lost
+        pose = poses[0]  # the handover goes to the first person's right hand
         hand = None if pose.right_hand is None else np.asarray(pose.right_hand, dtype=float)
 
         # human: capsules and the velocity of their endpoints (for the prediction (4))
-        segments = human_capsules(pose, self.human_shape)
+        if self.people == 1:
+            segments = human_capsules(pose, self.human_shape)
+        else:
+            segments = np.concatenate([human_capsules(p, self.human_shape) for p in poses])
         vel = self.velocity.update(segments, tau)
         hand_speed = float(np.linalg.norm(vel[2, 1]))
 

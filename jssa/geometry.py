@@ -17,8 +17,20 @@ import pinocchio as pin
 from .human import HUMAN_CAPSULE_NAMES
 from .robot import RobotModel
 
-OBSTACLE_ID_OFFSET = 7
-"""Agent ids: 1..6 are the human capsules (paper's ids), 7, 8, ... the static obstacles in order."""
+OBSTACLE_ID_OFFSET = 100
+"""Agent ids: person p's capsule c (the paper's ids 1..6) is 10 p + c (the first person 1..6, a
+second one 11..16, ...); the static obstacles are 100, 101, ... in order."""
+PERSON_STRIDE = 10
+
+
+def human_agent_id(person: int, capsule: int) -> int:
+    """Agent id of capsule `capsule` (0..5) of person `person` (0, 1, ...)."""
+    return PERSON_STRIDE * person + capsule + 1
+
+
+def human_index(agent_id: int, per_person: int = 6) -> int:
+    """Row of an agent id in the (6 n, 2, 3) array of every person's capsules."""
+    return per_person * ((agent_id - 1) // PERSON_STRIDE) + (agent_id - 1) % PERSON_STRIDE
 
 
 @dataclass(frozen=True)
@@ -103,7 +115,9 @@ def segment_closest_points(p1, q1, p2, q2) -> tuple[np.ndarray, np.ndarray, floa
 class DistanceModel:
     """Every robot capsule against every agent, in one pinocchio GeometryModel."""
 
-    def __init__(self, robot: RobotModel, human_radii: np.ndarray, obstacles: list[Obstacle] = ()):
+    def __init__(self, robot: RobotModel, human_radii: np.ndarray, obstacles: list[Obstacle] = (), people: int = 1):
+        """`people` persons of the capsules `human_radii` (6 each); their capsules are then posed
+        as one (6 people, 2, 3) array, person after person."""
         self.robot = robot
         gm = pin.GeometryModel()
         self.robot_geoms: list[int] = []
@@ -112,13 +126,18 @@ class DistanceModel:
             obj = pin.GeometryObject(f"robot_{cap.id}_{cap.name}", joint, segment_placement(a, b), shape)
             self.robot_geoms.append(gm.addGeometryObject(obj))
         self.human_geoms: list[int] = []
-        self.human_radii = np.asarray(human_radii, dtype=float)
+        per = len(human_radii)
+        self.people = people
+        self.human_radii = np.tile(np.asarray(human_radii, dtype=float), people)
+        self.human_ids = [human_agent_id(i // per, i % per) for i in range(per * people)]
         self._human_shapes = []
         for i, r in enumerate(self.human_radii):
             shape = coal.Capsule(float(r), 0.0)  # length set per pose
             self._human_shapes.append(shape)
-            obj = pin.GeometryObject(f"human_{i + 1}_{HUMAN_CAPSULE_NAMES[i]}", 0, pin.SE3.Identity(), shape)
-            self.human_geoms.append(gm.addGeometryObject(obj))
+            name = f"human_{i % per + 1}_{HUMAN_CAPSULE_NAMES[i % per]}"
+            if people > 1:
+                name = f"person{i // per + 1}_{name}"
+            self.human_geoms.append(gm.addGeometryObject(pin.GeometryObject(name, 0, pin.SE3.Identity(), shape)))
         self.obstacles = list(obstacles)
         self.obstacle_geoms: list[int] = []
         for k, ob in enumerate(self.obstacles):
@@ -134,7 +153,7 @@ class DistanceModel:
         for ri, rg in enumerate(self.robot_geoms):
             for hi, hg in enumerate(self.human_geoms):
                 gm.addCollisionPair(pin.CollisionPair(rg, hg))
-                self.pair_info.append((ri, hi + 1, float(self.human_radii[hi])))
+                self.pair_info.append((ri, self.human_ids[hi], float(self.human_radii[hi])))
             for k, og in enumerate(self.obstacle_geoms):
                 gm.addCollisionPair(pin.CollisionPair(rg, og))
                 ob = self.obstacles[k]
@@ -146,7 +165,7 @@ class DistanceModel:
         self._human_cache = np.full((len(self.human_geoms), 2, 3), np.nan)
 
     def set_human(self, segments: np.ndarray) -> None:
-        """Pose the six human capsules from their world endpoints, shape (6, 2, 3) (m). Only the
+        """Pose the human capsules from their world endpoints, shape (6 people, 2, 3) (m). Only the
         capsules that moved are touched; the placements go into the geometry objects (children
         of the universe), which `updateGeometryPlacements` then applies with the robot's."""
         changed = np.flatnonzero(np.any(segments != self._human_cache, axis=(1, 2)))
@@ -193,11 +212,12 @@ class DistanceModel:
         H = surf_a + agent_r * n
         joint = robot.capsule_joint[ri]
         if agent_id < OBSTACLE_ID_OFFSET:
-            a, b = human_segments[agent_id - 1]
+            row = human_index(agent_id, len(self.human_radii) // self.people)
+            a, b = human_segments[row]
             ab = b - a
             L2 = float(ab @ ab)
             s = min(max(float((H - a) @ ab) / L2, 0.0), 1.0) if L2 > 1e-12 else 0.0
-            va, vb = human_velocity[agent_id - 1]
+            va, vb = human_velocity[row]
             vH = va + s * (vb - va)
         else:
             vH = np.zeros(3)

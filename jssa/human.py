@@ -107,9 +107,9 @@ class VelocityEstimator:
 
     def update(self, points: np.ndarray, dt: float) -> np.ndarray:
         """Feed the endpoints of a new sample, taken dt (s) after the previous one."""
-        if self.prev is None:
+        if self.prev is None or self.prev.shape != points.shape:
             self.prev = points.copy()
-            self.velocity[...] = 0.0
+            self.velocity = np.zeros_like(points)
             return self.velocity
         raw = (points - self.prev) / dt
         self.prev[...] = points

@@ -10,7 +10,7 @@ wrong, in one line (`ScenarioError`).
     start = [0, 0, 0, 0, -90, 0]        # deg, optional
     waypoints = [[...6 deg...], ...]    # task = "waypoints": visited in a loop
     segment_time = 1.0                  # s between waypoints
-    [human]
+    [human]                             # or several people: [[humans]] tables of the same keys
     path = [[t, x, y, yaw], ...]        # s, m, m, rad: linear in between, held after the last
     right_hand = [[t, x, y, z], ...]    # optional world positions of the right hand (m)
     [safety]                            # optional defaults for the run (the CLI overrides them)
@@ -71,18 +71,28 @@ class Scenario:
     obstacles: list[Obstacle] = field(default_factory=list)
     safety: dict = field(default_factory=dict)
     source: str = "<scenario>"
+    others: list[tuple[np.ndarray, np.ndarray | None]] = field(default_factory=list)  # more people: (path, hand)
+
+    @property
+    def people(self) -> int:
+        return 1 + len(self.others)
 
     def human_pose(self, t: float) -> HumanPose:
-        """The human at time t (s): linear interpolation of the path, held after its ends."""
-        p = self.path
-        x = float(np.interp(t, p[:, 0], p[:, 1]))
-        y = float(np.interp(t, p[:, 0], p[:, 2]))
-        yaw = float(np.interp(t, p[:, 0], np.unwrap(p[:, 3])))
-        hand = None
-        if self.right_hand is not None:
-            h = self.right_hand
-            hand = np.array([np.interp(t, h[:, 0], h[:, i]) for i in (1, 2, 3)])
-        return HumanPose(x, y, yaw, hand)
+        """The (first) person at time t (s): linear interpolation of the path, held after its ends."""
+        return pose_at(self.path, self.right_hand, t)
+
+    def human_poses(self, t: float) -> list[HumanPose]:
+        """Every person at time t (s)."""
+        return [self.human_pose(t)] + [pose_at(path, hand, t) for path, hand in self.others]
+
+
+def pose_at(path: np.ndarray, hand: np.ndarray | None, t: float) -> HumanPose:
+    """A person's pose at time t (s) from their [t, x, y, yaw] path and optional [t, x, y, z] hand."""
+    x = float(np.interp(t, path[:, 0], path[:, 1]))
+    y = float(np.interp(t, path[:, 0], path[:, 2]))
+    yaw = float(np.interp(t, path[:, 0], np.unwrap(path[:, 3])))
+    h = None if hand is None else np.array([np.interp(t, hand[:, 0], hand[:, i]) for i in (1, 2, 3)])
+    return HumanPose(x, y, yaw, h)
 
 
 class _Reader:
@@ -147,7 +157,9 @@ def parse_scenario(data: dict, source: str = "<scenario>", joint_range=None) -> 
     """Validate a parsed TOML document into a Scenario (raises ScenarioError). `joint_range`
     (lower, upper in deg) checks start postures and waypoints; the shipped arm's by default."""
     r = _Reader(source)
-    r.table(data, "", {"name", "duration", "robot", "human", "obstacles", "safety"}, {"name", "duration", "human"})
+    r.table(data, "", {"name", "duration", "robot", "human", "humans", "obstacles", "safety"}, {"name", "duration"})
+    if ("human" in data) == ("humans" in data):
+        r.fail("human", "give the person as [human], or several people as [[humans]] (one of the two)")
     if not isinstance(data["name"], str) or not data["name"]:
         r.fail("name", "must be a non-empty string")
     sc = Scenario(name=data["name"], duration=r.number(data["duration"], "duration", low=TAU, high=3600.0),
@@ -169,12 +181,21 @@ def parse_scenario(data: dict, source: str = "<scenario>", joint_range=None) -> 
         sc.waypoints_deg = [r.joints(w, f"robot.waypoints[{i}]", lower, upper) for i, w in enumerate(wps)]
     elif "waypoints" in robot:
         r.fail("robot.waypoints", f"only used with task = 'waypoints', not {task!r}")
-    human = r.table(data["human"], "human", {"path", "right_hand"}, {"path"})
-    sc.path = r.samples(human["path"], "human.path", 4)
-    if "right_hand" in human:
-        sc.right_hand = r.samples(human["right_hand"], "human.right_hand", 4)
+    if "human" in data:
+        tables = [("human", data["human"])]
+    else:
+        if not isinstance(data["humans"], list) or not data["humans"]:
+            r.fail("humans", "must be a non-empty array of tables ([[humans]])")
+        tables = [(f"humans[{i}]", h) for i, h in enumerate(data["humans"])]
+    people = []
+    for key, table in tables:
+        table = r.table(table, key, {"path", "right_hand"}, {"path"})
+        path = r.samples(table["path"], f"{key}.path", 4)
+        hand = r.samples(table["right_hand"], f"{key}.right_hand", 4) if "right_hand" in table else None
+        people.append((path, hand))
+    (sc.path, sc.right_hand), sc.others = people[0], people[1:]
     if task == "handover" and sc.right_hand is None:
-        r.fail("human.right_hand", "task 'handover' needs the right hand's path")
+        r.fail(f"{tables[0][0]}.right_hand", "task 'handover' needs the right hand's path")
     safety = r.table(data.get("safety", {}), "safety", {"algorithm", "lambda1", "lambda2", "d_min", "eta", "kappa", "host_delay"})
     if "algorithm" in safety and safety["algorithm"] not in ALGORITHMS:
         r.fail("safety.algorithm", f"unknown algorithm {safety['algorithm']!r} (expected one of: {', '.join(ALGORITHMS)})")
@@ -236,13 +257,14 @@ def dump_scenario(sc: Scenario) -> str:
         lines.append("start = [" + ", ".join(_fmt(v) for v in sc.start_deg) + "]")
     if sc.waypoints_deg:
         lines.append("waypoints = [" + ", ".join("[" + ", ".join(_fmt(v) for v in w) + "]" for w in sc.waypoints_deg) + "]")
-    lines += ["", "[human]", "path = ["]
-    lines += ["  [" + ", ".join(_fmt(v) for v in row) + "]," for row in sc.path]
-    lines.append("]")
-    if sc.right_hand is not None:
-        lines.append("right_hand = [")
-        lines += ["  [" + ", ".join(_fmt(v) for v in row) + "]," for row in sc.right_hand]
+    for path, hand in [(sc.path, sc.right_hand)] + list(sc.others):
+        lines += ["", "[[humans]]" if sc.others else "[human]", "path = ["]
+        lines += ["  [" + ", ".join(_fmt(v) for v in row) + "]," for row in path]
         lines.append("]")
+        if hand is not None:
+            lines.append("right_hand = [")
+            lines += ["  [" + ", ".join(_fmt(v) for v in row) + "]," for row in hand]
+            lines.append("]")
     if sc.safety:
         lines += ["", "[safety]"]
         for k, v in sc.safety.items():

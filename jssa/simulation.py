@@ -20,7 +20,7 @@ from .scenario import Scenario
 class RunLog:
     """Per-tick arrays of a run, preallocated (the control loop only writes into them)."""
 
-    def __init__(self, ticks: int, n: int = 6, scene: bool = False):
+    def __init__(self, ticks: int, n: int = 6, scene: bool = False, people: int = 1):
         z = lambda *s: np.zeros((ticks, *s))  # noqa: E731
         self.k = np.arange(ticks)
         self.t = np.zeros(ticks)
@@ -37,7 +37,7 @@ class RunLog:
         self.robot_surface, self.agent_surface = z(3), z(3)
         self.safety_time_s, self.step_time_s = z(), z()
         self.scene = scene
-        self.human_segments = z(6, 2, 3) if scene else None
+        self.human_segments = z(6 * people, 2, 3) if scene else None
         self.robot_segments = None
 
     def store(self, i: int, tick: Tick) -> None:
@@ -76,7 +76,7 @@ def controller_for(scenario: Scenario, robot: RobotModel, algorithm: str, params
     config = ControllerConfig(algorithm=algorithm, params=params, tau=tau, host_delay=host_delay,
                               constraints=constraints)
     return Controller(robot, scenario.task, config, scenario.obstacles, start=start,
-                      waypoints=waypoints, segment_time=scenario.segment_time)
+                      waypoints=waypoints, segment_time=scenario.segment_time, people=scenario.people)
 
 
 def run_scenario(scenario: Scenario, algorithm: str = "jssa", params: IndexParams | None = None,
@@ -93,13 +93,14 @@ def run_scenario(scenario: Scenario, algorithm: str = "jssa", params: IndexParam
     host_delay = s.get("host_delay", 0.1) if host_delay is None else host_delay
     ctrl = controller_for(scenario, robot, algorithm, params, tau, host_delay, constraints)
     ticks = int(round(scenario.duration / tau))
-    log = RunLog(ticks, robot.nq, scene=record is not None)
+    log = RunLog(ticks, robot.nq, scene=record is not None, people=scenario.people)
+    pose_at = scenario.human_pose if scenario.people == 1 else scenario.human_poses
     if record is not None:
         log.robot_segments = np.zeros((ticks, len(robot.capsules), 2, 3))
     goal = ctrl.start.copy()
     wall0 = time.perf_counter()
     for i in range(ticks):
-        tick = ctrl.step(scenario.human_pose(i * tau))
+        tick = ctrl.step(pose_at(i * tau))
         log.store(i, tick)
         if ctrl.buffer.plan.goals:
             goal = ctrl.buffer.plan.goals[-1]
@@ -117,6 +118,6 @@ def run_scenario(scenario: Scenario, algorithm: str = "jssa", params: IndexParam
     if record is not None:
         from .recording import write_run
 
-        result.recording = write_run(record, log, robot, ctrl.human_shape.radii, scenario.obstacles, params.d_min,
+        result.recording = write_run(record, log, robot, ctrl.distance.human_radii, scenario.obstacles, params.d_min,
                                      application_id=f"jssa-{scenario.name}")
     return result

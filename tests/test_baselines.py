@@ -15,6 +15,7 @@ from jssa.baselines import (
     CBFFilter, CBFParams, SSMFilter, SSMParams, brake_jerk, brake_time, joint_stop_reach,
     protective_separation_distance,
 )
+from jssa.geometry import OBSTACLE_ID_OFFSET
 from jssa.dynamics import TAU, cartesian_transition, step_joints
 from jssa.human import HumanPose, human_capsules
 from jssa.scenario import ALGORITHMS, load_scenario
@@ -252,7 +253,7 @@ def test_ssm_stops_at_s_p_and_resumes_only_beyond_it_plus_the_hysteresis(robot, 
 def test_ssm_passes_a_static_obstacle_unless_asked_to_monitor_it(robot, distance_model, shape):
     q, dq, ddq = robot.home.copy(), np.zeros(6), np.zeros(6)
     pair = pair_for(robot, distance_model, shape, q, HumanPose(0.8, 0.0, np.pi))
-    table = dataclasses.replace(pair, agent_id=7, agent_velocity=np.zeros(3), distance=0.06)
+    table = dataclasses.replace(pair, agent_id=OBSTACLE_ID_OFFSET, agent_velocity=np.zeros(3), distance=0.06)
     assert not table.agent_is_human
     u_nom = np.full(6, 1.0)
     out = SSMFilter(robot, IndexParams(), TAU)(q, dq, ddq, u_nom, table)

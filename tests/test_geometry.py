@@ -279,7 +279,7 @@ def test_capsule_obstacles_get_ids_7_and_8_in_order_and_closed_form_distances(ro
     near = Obstacle("capsule", a=np.array([0.47, 0.3, 1.2]), b=np.array([0.47, 0.3, 1.7]), radius=0.05)
     far = Obstacle("capsule", a=np.array([-0.6, 0.0, 1.0]), b=np.array([-0.6, 0.0, 1.5]), radius=0.04)
     robot.forward(robot.home)
-    for obstacles, want_id in (([near, far], 7), ([far, near], 8)):
+    for obstacles, want_id in (([near, far], OBSTACLE_ID_OFFSET), ([far, near], OBSTACLE_ID_OFFSET + 1)):
         dm = DistanceModel(robot, shape.radii, obstacles)
         pair = dm.critical_pair(FAR, np.zeros((6, 2, 3)))
         assert pair.agent_id == want_id
@@ -336,4 +336,4 @@ def test_distance_model_pairs_every_robot_capsule_with_every_agent(robot, shape)
     dm = DistanceModel(robot, shape.radii, obstacles)
     assert len(dm.geom_model.collisionPairs) == 5 * (6 + 1)
     assert {(robot.capsules[ri].id, aid) for ri, aid, _ in dm.pair_info} == {
-        (i, j) for i in range(1, 6) for j in range(1, 8)}
+        (i, j) for i in range(1, 6) for j in [*range(1, 7), OBSTACLE_ID_OFFSET]}

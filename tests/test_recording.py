@@ -11,6 +11,7 @@ from rerun.chunk import RrdReader
 
 from conftest import SHORT_SCENARIO
 from jssa.controller import Controller, ControllerConfig
+from jssa.geometry import OBSTACLE_ID_OFFSET
 from jssa.human import HumanPose
 from jssa.recording import SCALAR_ENTITIES, TickLogger, read_scalars, recorded_entities
 from jssa.scenario import load_scenario
@@ -75,7 +76,7 @@ def test_the_run_recorded_is_one_where_the_filter_acted(recorded_run):
     assert set(np.unique(active)) <= {0.0, 1.0}
     assert active.sum() > 0
     ids = read_scalars(path)["/plots/critical_link/human"][1]
-    assert set(np.unique(ids)) <= set(range(1, 8))  # human 1..6, the box 7
+    assert set(np.unique(ids)) <= {1, 2, 3, 4, 5, 6, OBSTACLE_ID_OFFSET}  # human 1..6, the box
 
 
 def test_plots_carry_the_sim_time_timeline_too(recorded_run):
