@@ -117,7 +117,8 @@ def sweep_markdown(cells: list[dict], with_paper: bool = True) -> str:
 
 
 COMPARE_KEYS = [("min_distance", "min distance (m)"), ("active_duration_s", "active (s)"),
-                ("first_trigger_s", "first trigger (s)"), ("ticks_at_jerk_bound", "ticks at the jerk bound"),
+                ("first_trigger_s", "first trigger (s)"), ("triggers", "triggers (stops)"),
+                ("ticks_at_jerk_bound", "ticks at the jerk bound"),
                 ("infeasible_ticks", "infeasible ticks"), ("violation_ticks", "ticks < d_min"),
                 ("max_jerk_ratio", "max jerk ratio"), ("task_progress", "task progress")]
 
