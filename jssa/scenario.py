@@ -158,7 +158,9 @@ def parse_scenario(data: dict, source: str = "<scenario>", joint_range=None) -> 
     (lower, upper in deg) checks start postures and waypoints; the shipped arm's by default."""
     r = _Reader(source)
     r.table(data, "", {"name", "duration", "robot", "human", "humans", "obstacles", "safety"}, {"name", "duration"})
-    if ("human" in data) == ("humans" in data):
+    if "human" not in data and "humans" not in data:
+        r.fail("human", "missing (the person as [human], or several people as [[humans]])")
+    if "human" in data and "humans" in data:
         r.fail("human", "give the person as [human], or several people as [[humans]] (one of the two)")
     if not isinstance(data["name"], str) or not data["name"]:
         r.fail("name", "must be a non-empty string")
