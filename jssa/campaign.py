@@ -124,12 +124,24 @@ def _run_episode(args) -> dict:
 
 
 def run_campaign(cfg: CampaignConfig, algos=("jssa", "ssa", "none"), workers: int | None = None,
-                 out_dir: Path | str | None = "recordings/campaign", progress: bool | None = None) -> dict:
+                 out_dir: Path | str | None = "recordings/campaign", progress: bool | None = None,
+                 dask_address: str | None = None) -> dict:
+    """Every (episode, algorithm) run, in `workers` local processes or, with `dask_address`, on an
+    existing Dask distributed cluster (the `dask` extra). Failing episodes go to `out_dir`."""
     jobs = [(i, cfg, a, str(out_dir) if out_dir else None) for i in range(cfg.episodes) for a in algos]
     workers = workers or (os.cpu_count() or 1)
     bar = Progress(len(jobs), "campaign", enabled=progress)
     rows = []
-    if workers <= 1:
+    if dask_address is not None:
+        try:
+            from distributed import Client, as_completed as dask_completed
+        except ImportError:
+            raise RuntimeError("--dask needs the dask extra: pip install -e '.[dask]'") from None
+        with Client(dask_address) as client:
+            for fut in dask_completed(client.map(_run_episode, jobs, pure=False)):
+                rows.append(fut.result())
+                bar.step()
+    elif workers <= 1:
         for job in jobs:
             rows.append(_run_episode(job))
             bar.step()

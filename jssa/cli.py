@@ -131,7 +131,11 @@ def _campaign(args) -> int:
         print("jssa: error: --episodes must be >= 1 and --vmax > 0", file=sys.stderr)
         return EXIT_USAGE
     cfg = CampaignConfig(episodes=args.episodes, seed=args.seed, v_max=args.vmax, d_min=args.dmin)
-    result = run_campaign(cfg, args.algos, workers=args.workers, out_dir=args.out)
+    try:
+        result = run_campaign(cfg, args.algos, workers=args.workers, out_dir=args.out, dask_address=args.dask)
+    except RuntimeError as e:
+        print(f"jssa: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
     table = campaign_markdown(result)
     print(table)
     _write(args.json, json.dumps(result, indent=2) + "\n", "episodes")
@@ -237,6 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
     ca.add_argument("--vmax", type=float, default=1.0, help="fastest walk in m/s (ISO 13855: 1.6)")
     ca.add_argument("--dmin", type=float, default=0.05)
     ca.add_argument("--out", default="recordings/campaign", help="where failing episodes are written as scenarios")
+    ca.add_argument("--dask", metavar="ADDRESS", default=None, help="run on an existing Dask cluster (tcp://host:8786)")
     ca.add_argument("--json", metavar="PATH", default=None)
     ca.add_argument("--markdown", metavar="PATH", default=None)
     ca.set_defaults(func=_campaign)

@@ -1,6 +1,7 @@
 """The randomised safety campaign: reproducible episodes, failures written as replayable scenarios."""
 
 import numpy as np
+import pytest
 
 from jssa.campaign import CampaignConfig, episode, run_campaign
 from jssa.scenario import load_scenario
@@ -37,3 +38,12 @@ def test_a_failing_episode_is_written_as_a_scenario_that_replays_the_failure(tmp
     replay = run_scenario(sc, sc.safety["algorithm"])
     assert replay.metrics["min_distance"] == row["min_distance"]
     assert result["summary"]["none"]["share_below_d_min"] == len(failing) / 4
+
+
+def test_the_campaign_runs_on_a_dask_cluster_with_the_same_results(tmp_path):
+    distributed = pytest.importorskip("distributed", reason="the dask extra is not installed")
+    cfg = CampaignConfig(episodes=2, seed=5)
+    local = run_campaign(cfg, ["none"], workers=1, out_dir=None, progress=False)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        remote = run_campaign(cfg, ["none"], out_dir=None, progress=False, dask_address=cluster.scheduler_address)
+    assert [r["min_distance"] for r in remote["episodes"]] == [r["min_distance"] for r in local["episodes"]]
