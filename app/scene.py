@@ -175,13 +175,26 @@ class SceneView:
             self._highlight = None  # re-applied (with visibility) at the next update
 
     # ---- updating ----------------------------------------------------------------------------
+    @staticmethod
+    def _repair(handle) -> None:
+        """A malformed client message can leave a gizmo's stored pose the wrong size (viser
+        stores it before our callback refuses it); put it back in shape so it can be set again.
+        (viser's private handle state; the version is pinned.)"""
+        impl = handle._impl
+        if np.shape(impl.position) != (3,):
+            impl.position = np.zeros(3)
+        if np.shape(impl.wxyz) != (4,):
+            impl.wxyz = np.array([1.0, 0.0, 0.0, 0.0])
+
     def place_body_gizmo(self, pose: HumanPose) -> None:
         with self._lock:
+            self._repair(self.body_gizmo)
             self.body_gizmo.position = (float(pose.x), float(pose.y), 0.0)
             self.body_gizmo.wxyz = yaw_quaternion(pose.yaw)
 
     def place_hand_gizmo(self, hand: np.ndarray) -> None:
         with self._lock:
+            self._repair(self.hand_gizmo)
             self.hand_gizmo.position = tuple(float(v) for v in hand)
             self._hand_gizmo_at = np.array(hand, dtype=float)
 

@@ -73,6 +73,9 @@ def _run(args) -> int:
 
 
 def _write(path: str | None, text: str, what: str) -> None:
+    if path == "-":
+        sys.stdout.write(text)
+        return
     if path:
         out = Path(path)
         out.parent.mkdir(parents=True, exist_ok=True)

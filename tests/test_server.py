@@ -590,3 +590,167 @@ def test_human_input_checks():
     hand0 = h.pose().right_hand.copy()
     h.move_body((1.3, 0.0, 0.0), yaw_quaternion(math.pi))
     assert h.pose().right_hand == pytest.approx(hand0 + np.array([0.3, 0.0, 0.0]))
+
+
+# ---- faults: malformed frames, a killed server ----------------------------------------------
+async def _raw_connection(demo: Demo):
+    """A websocket speaking viser's subprotocol, no handshake of the demo's own."""
+    import viser
+    import websockets
+
+    return await websockets.connect(demo.url.replace("http://", "ws://"), subprotocols=[f"viser-v{viser.__version__}"],
+                                    max_size=None, compression=None, open_timeout=20)
+
+
+async def _fate(ws, wait: float = 3.0) -> str:
+    """"dropped" if the server closes the connection within `wait` s of the bad frame,
+    "ignored" if it stays open and keeps sending frames (the 30 Hz scene updates)."""
+    import websockets
+
+    frames = 0
+    end = time.monotonic() + wait
+    try:
+        while time.monotonic() < end:
+            try:
+                await asyncio.wait_for(ws.recv(), max(0.01, end - time.monotonic()))
+                frames += 1
+            except asyncio.TimeoutError:
+                break
+    except websockets.ConnectionClosed:
+        return "dropped"
+    return "ignored" if frames > 0 else "silent"
+
+
+def test_malformed_frames_drop_that_client_only(demo):
+    """Random bytes, a truncated msgpack, an unknown message type, a text frame, wrong field
+    types and a frame over viser's 50 MB limit, each on its own connection: that connection is
+    dropped (or the message ignored), the server keeps serving, and another tab's drags still
+    move the human while the loop ticks."""
+    import msgspec
+    from viser import _messages as M
+
+    good = msgspec.msgpack.encode(M.TransformControlsUpdateMessage("/gizmo/body", FACING_ROBOT, (1.9, 0.1, 0.0))
+                                  .as_serializable_dict())
+    bad = {
+        "random bytes": np.random.default_rng(5).bytes(4096),
+        "truncated msgpack": good[: len(good) // 2],
+        "unknown message type": msgspec.msgpack.encode({"type": "SelfDestructMessage", "now": True}),
+        "not a dict": msgspec.msgpack.encode([1, 2, 3]),
+        "text frame": "TransformControlsUpdateMessage",
+        "wrong field types": msgspec.msgpack.encode({"type": "TransformControlsUpdateMessage", "name": "/gizmo/body",
+                                                     "wxyz": "north", "position": {"x": 1}}),
+        "huge frame (64 MB)": bytes(64 * 1024 * 1024),
+    }
+
+    async def session():
+        a = await client(demo)
+        # (the module's server: another test may have left it in another world; start where the human is)
+        x0, y0, _ = a.human_xy()
+        ticks0 = a.number("ticks")
+        conns = {name: await _raw_connection(demo) for name in bad}
+
+        async def send(name):
+            try:
+                await conns[name].send(bad[name])
+            except Exception:  # noqa: BLE001 - the server may hang up while a huge frame is on its way
+                pass
+
+        await asyncio.gather(*(send(n) for n in bad))
+        # meanwhile the good tab drags the human, and it follows
+        x1, y1 = round(x0 + 0.2, 3), round(y0, 3)
+        await a.drag("/gizmo/body", [(x0 + 0.02 * i, y0, 0.0) for i in range(1, 11)], wxyz=FACING_ROBOT)
+        fates = dict(zip(bad, await asyncio.gather(*(_fate(conns[n]) for n in bad))))
+        for ws in conns.values():
+            try:
+                await ws.close()
+            except Exception:  # noqa: BLE001 - already torn down (a send the server cut short)
+                pass
+        await a.wait_for(lambda: a.human_xy()[:2] == pytest.approx((x1, y1), abs=1e-3), 5)
+        # the tab still steers after all the bad connections are gone, and the loop ticked on
+        await a.drag("/gizmo/body", [(x1, y1 + 0.02 * i, 0.0) for i in range(1, 6)], wxyz=FACING_ROBOT)
+        await a.wait_for(lambda: a.human_xy()[:2] == pytest.approx((x1, y1 + 0.1), abs=1e-3), 5)
+        await a.wait_for(lambda: a.number("ticks") > ticks0 + 100, 10)
+        status = a.status()
+        await a.close()
+        # a newcomer is served as usual
+        b = await client(demo)
+        assert b.human_xy()[:2] == pytest.approx((x1, y1 + 0.1), abs=1e-3)
+        await b.close()
+        return fates, status
+
+    fates, status = run(session())
+    print("malformed frames:", fates)
+    assert demo.proc.poll() is None, "the server died:\n" + demo.output
+    assert status["loop"] == "running"
+    assert set(fates.values()) <= {"dropped", "ignored"}, fates
+    for name in ("random bytes", "truncated msgpack", "unknown message type", "text frame", "huge frame (64 MB)"):
+        assert fates[name] == "dropped", fates
+
+
+def _recorded_wake(rrd: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(tick, loop_clock s) of every tick of a recording, as far as it can be read."""
+    from rerun.chunk import RrdReader
+
+    ticks, wake = [], []
+    for chunk in RrdReader(str(rrd)).stream().to_chunks():
+        if str(chunk.entity_path) != "/plots/distance":
+            continue
+        b = chunk.to_record_batch()
+        if "loop_clock" not in b.schema.names:
+            continue
+        ticks.append(np.asarray(b.column("tick").to_numpy(zero_copy_only=False), dtype=np.int64))
+        wake.append(b.column("loop_clock").to_numpy(zero_copy_only=False).astype("timedelta64[ns]").astype(float) * 1e-9)
+    if not ticks:
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    t, w = np.concatenate(ticks), np.concatenate(wake)
+    order = np.argsort(t)
+    return t[order], w[order]
+
+
+def test_recording_on_disk_lags_at_most_a_second_even_after_a_kill(tmp_path):
+    """While recording, a copy of the growing .rrd reads back and holds every tick up to at most
+    0.8 s (100 ticks) before the tick count the status panel showed just before the copy; after
+    SIGKILL (no clean close, no footer) the file still reads back and has lost no more. The panel
+    itself lags the loop by its refresh (6 Hz) and the delivery, so this bounds what a kill loses
+    at about a second. Ticks, not clock time: a stalled machine stalls the loop and the panel too.
+    (rerun-sdk's default batcher flushes every 200 ms and its file sink writes at once; the
+    demo's columns add 16 ticks: nothing in app/ needed a flush setting.)"""
+    import shutil
+    import warnings
+
+    demo = Demo(tmp_path, "--record", "--no-rerun").start()
+    lag_limit = int(round(0.8 / TAU))
+    try:
+        async def copies():
+            c = await client(demo)
+            await c.drag("/gizmo/body", [(2.0 - 0.05 * i, 0.0, 0.0) for i in range(1, 11)], wxyz=FACING_ROBOT)
+            await c.wait_for(lambda: c.number("ticks") > 300, 20)
+            rrd = next(tmp_path.glob("*.rrd"))
+            out = []
+            for i in range(3):
+                shown = int(c.number("ticks"))  # a lower bound of the ticks made by the copy
+                copy = tmp_path / f"copy{i}.rrd.part"
+                shutil.copyfile(rrd, copy)
+                out.append((shown, copy))
+                await asyncio.sleep(0.4)
+            await c.wait_for(lambda: c.number("ticks") > shown + 50, 10)
+            shown = int(c.number("ticks"))
+            demo.proc.send_signal(signal.SIGKILL)
+            demo.proc.wait(10)
+            await c.close()
+            return out, shown, rrd
+
+        out, shown_at_kill, rrd = run(copies())
+    finally:
+        demo.stop()
+    # (the session's first ticks precede the recording's first: its tick k is session tick
+    # k + seq0 with seq0 >= 0, so k >= shown - limit is the stricter test)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "no footer": expected of a file still being written
+        for shown, copy in out + [(shown_at_kill, rrd)]:
+            ticks, _ = _recorded_wake(copy)
+            assert ticks.size and ticks[0] == 0 and np.all(np.diff(ticks) == 1), copy
+            assert ticks[-1] >= shown - lag_limit, (
+                f"{copy.name}: the newest tick on disk is {ticks[-1]}, the panel already showed {shown}")
+            print(f"{copy.name}: {ticks.size} ticks on disk, panel showed {shown}")
+        assert list(tmp_path.glob("*.toml")) == []  # killed: the replay file is written only at a clean stop
