@@ -38,7 +38,7 @@ from .control import FaultEvent, TickRecord
 from .poser import RobotPoser
 
 APPLICATION_ID = "jssa-demo"
-LIVE_MEMORY_LIMIT = "512MB"
+LIVE_MEMORY_LIMIT = "128MB"  # what rerun keeps for late viewers: bounds the demo's memory
 """What the live gRPC server keeps for late viewers; the oldest data goes first."""
 QUEUE_LIMIT = 5000
 """Ticks waiting for the publisher (40 s) before new ones are dropped (and counted)."""
