@@ -38,8 +38,8 @@ import numpy as np
 from .geometry import CriticalPair
 from .robot import RobotModel
 from .safety import (
-    FILTERS, FilterOutput, IndexParams, InvalidParameter, SafetyFilter, admissible_jerk, distance_derivatives,
-    linearized_constraint, predicted_relative_state, safety_index, stopping_distance,
+    FILTERS, FilterOutput, IndexParams, InvalidParameter, JSSAFilter, SafetyFilter, admissible_jerk,
+    distance_derivatives, stopping_distance,
 )
 
 
@@ -292,7 +292,7 @@ class CBFParams:
                                    "h_(k+1) >= (1 - gamma) h_k")
 
 
-class CBFFilter(SafetyFilter):
+class CBFFilter(JSSAFilter):
     """Discrete CBF on the index (6): phi(x_{k+1}) <= (1 - gamma) phi(x_k), every tick.
 
     The constraint is linearised in the jerk exactly as JSSA's (prediction (11), constraint (13)
@@ -306,21 +306,9 @@ class CBFFilter(SafetyFilter):
         super().__init__(robot, params, tau)
         self.cbf = cbf or CBFParams()
 
-    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair) -> FilterOutput:
-        p, tau = self.params, self.tau
-        pk, delta = self._kinematics(q, dq, ddq, pair)
-        r = pair.radius_sum
-        d, d_dot, d_ddot = distance_derivatives(delta, r)
-        phi = safety_index(d, d_dot, d_ddot, p)
-        Delta = predicted_relative_state(pk.p, pk.v, pk.a, pk.drift, pair.agent_point, pair.agent_velocity, tau)
-        L, S = linearized_constraint(Delta, self.BC @ pk.J, p, r, (1.0 - self.cbf.gamma) * phi)
-        lo, hi = admissible_jerk(ddq, self.robot.limits, tau, q, dq)
-        u0 = np.clip(u_nom, lo, hi)
-        rv, ra = float(np.linalg.norm(delta[3:6])), float(np.linalg.norm(delta[6:9]))
-        if float(L @ u0) >= S:
-            return FilterOutput(u0, bool(np.any(u0 != u_nom)), False, pair.distance, d_dot, d_ddot, phi, rv, ra)
-        u, infeasible = self.qp.solve(u_nom, L, S, lo, hi)
-        return FilterOutput(u, True, infeasible, pair.distance, d_dot, d_ddot, phi, rv, ra)
+    def bound(self, phi: float) -> float:
+        """The barrier rule: phi(x_{k+1}) <= (1 - gamma) phi(x_k), every tick, either sign."""
+        return (1.0 - self.cbf.gamma) * phi
 
 
 FILTERS.update(ssm=SSMFilter, cbf=CBFFilter)

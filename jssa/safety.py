@@ -428,8 +428,12 @@ class JSSAFilter(SafetyFilter):
         d, d_dot, d_ddot = distance_derivatives(delta, r)
         phi = safety_index(d, d_dot, d_ddot, p)
         Delta = predicted_relative_state(pk.p, pk.v, pk.a, pk.drift, pair.agent_point, pair.agent_velocity, tau)
-        L, S = linearized_constraint(Delta, self.BC @ pk.J, p, r, index_bound(phi, p, tau))
+        L, S = linearized_constraint(Delta, self.BC @ pk.J, p, r, self.bound(phi))
         return L, S, phi, d_dot, d_ddot, delta
+
+    def bound(self, phi: float) -> float:
+        """What phi(x_{k+1}) must not exceed: the switching rule of `index_bound`."""
+        return index_bound(phi, self.params, self.tau)
 
     def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair) -> FilterOutput:
         L, S, phi, d_dot, d_ddot, delta = self.constraint_row(q, dq, ddq, pair)
