@@ -13,10 +13,9 @@ class RobotPoser:
     """World placements of frames and robot capsules for a joint vector, in the calling thread."""
 
     def __init__(self, robot: RobotModel):
+        self.robot = robot  # (read-only here: its model and capsules, never its Data)
         self.model = robot.model
         self.data = robot.model.createData()
-        self.capsule_joint = list(robot.capsule_joint)
-        self.capsule_in_joint = [(a.copy(), b.copy()) for a, b in robot.capsule_in_joint]
 
     def frame_id(self, name: str) -> int:
         if not self.model.existFrame(name):
@@ -32,12 +31,7 @@ class RobotPoser:
 
     def capsule_segments(self) -> np.ndarray:
         """World endpoints of the robot capsules after `update`, shape (n, 2, 3) (m)."""
-        out = np.empty((len(self.capsule_joint), 2, 3))
-        for i, (j, (a, b)) in enumerate(zip(self.capsule_joint, self.capsule_in_joint)):
-            M = self.data.oMi[j]
-            out[i, 0] = M.act(a)
-            out[i, 1] = M.act(b)
-        return out
+        return self.robot.capsule_segments(data=self.data)
 
 
 def wxyz(rotation: np.ndarray) -> np.ndarray:

@@ -250,7 +250,7 @@ class Controller:
 
         # safety: the critical pair at x_k, then the filter
         t1 = time.perf_counter()
-        self.robot.forward(self.q)
+        self.robot.prepare(self.q, self.dq, self.ddq)  # placements and derivatives, once per tick
         pair = self.distance.critical_pair(segments, vel)
         if getattr(self.filter, "wants_all_pairs", False):
             others = self.distance.nearby_pairs(segments, vel, self.config.activation)

@@ -185,7 +185,7 @@ class DistanceModel:
 
     def critical_pair(self, human_segments: np.ndarray, human_velocity: np.ndarray) -> CriticalPair:
         """The closest pair over all robot x agent pairs, for the placements of the last
-        `robot.forward(q)` call and the given human capsules (6, 2, 3) and their endpoint
+        `robot.forward(q)` (or `robot.prepare`) call and the given human capsules (6, 2, 3) and their endpoint
         velocities (6, 2, 3) (m, m/s)."""
         robot = self.robot
         self.set_human(human_segments)

@@ -111,6 +111,7 @@ class RobotModel:
         self.link_frame_ids = {name: self.model.getFrameId(name) for name in
                                [f.name for f in self.model.frames]}
         self._placement = pin.SE3.Identity()
+        self._prepared: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @classmethod
     def from_urdf(cls, urdf: Path | str, capsules: Path | str | None = None, limits: Path | str | None = None,
@@ -147,23 +148,33 @@ class RobotModel:
     # ---- forward kinematics -------------------------------------------------------------------
     def forward(self, q: np.ndarray) -> None:
         """Joint and frame placements for q (rad), kept in self.data."""
+        self._prepared = None
         pin.framesForwardKinematics(self.model, self.data, q)
+
+    def prepare(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> None:
+        """Joint placements and kinematic derivatives of one state, kept in self.data: what the
+        critical pair and every `point_kinematics` call of the same tick read (computed once).
+        The state is recognised by the identity of its arrays: do not change them in place."""
+        pin.computeForwardKinematicsDerivatives(self.model, self.data, q, dq, ddq)
+        self._prepared = (q, dq, ddq)
 
     def tool_position(self, q: np.ndarray) -> np.ndarray:
         """World position of the tool tip (m)."""
         self.forward(q)
         return self.data.oMf[self.tool_frame_id].translation.copy()
 
-    def capsule_segments(self, q: np.ndarray | None = None) -> np.ndarray:
+    def capsule_segments(self, q: np.ndarray | None = None, data: pin.Data | None = None) -> np.ndarray:
         """World endpoints of every robot capsule, shape (n_capsules, 2, 3) (m).
 
-        Uses the placements of the last `forward` call when q is None.
+        Uses the placements of the last `forward` call when q is None; `data`: another pinocchio
+        Data of this model whose placements are already computed (the demo's display thread).
         """
         if q is not None:
             self.forward(q)
+        oMi = (self.data if data is None else data).oMi
         out = np.empty((len(self.capsules), 2, 3))
         for i, (j, (a, b)) in enumerate(zip(self.capsule_joint, self.capsule_in_joint)):
-            M = self.data.oMi[j]
+            M = oMi[j]
             out[i, 0] = M.act(a)
             out[i, 1] = M.act(b)
         return out
@@ -180,7 +191,9 @@ class RobotModel:
         quadratic in dq, a = J ddq + a_dq dq / 2. All from pinocchio's analytic derivatives.
         """
         model, data = self.model, self.data
-        pin.computeForwardKinematicsDerivatives(model, data, q, dq, ddq)
+        prepared = self._prepared
+        if prepared is None or prepared[0] is not q or prepared[1] is not dq or prepared[2] is not ddq:
+            self.prepare(q, dq, ddq)
         self._placement.translation = point_in_joint
         _, a_q, a_dq, a_ddq = pin.getPointClassicAccelerationDerivatives(
             model, data, joint_id, self._placement, pin.LOCAL_WORLD_ALIGNED
@@ -199,6 +212,7 @@ class RobotModel:
         Returns (q, residual distance in m). The orientation is left free; a small pull toward q0
         keeps the posture.
         """
+        self._prepared = None
         q = q0.copy()
         lo, hi = self.limits.lower, self.limits.upper
         err_norm = np.inf
