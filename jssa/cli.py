@@ -83,15 +83,19 @@ def _write(path: str | None, text: str, what: str) -> None:
         print(f"{what}: {out}")
 
 
+def _emit(args, table: str, data, what: str) -> None:
+    """Print a command's table and write it (--markdown) and its data (--json) where asked."""
+    print(table)
+    _write(args.json, json.dumps(data, indent=2) + "\n", what)
+    _write(args.markdown, table, "table")
+
+
 def _sweep(args) -> int:
     from .experiments import sweep, sweep_markdown
 
     load_scenario(args.scenario)  # fail early, with the file and key, on a bad scenario
     cells = sweep(args.scenario, args.lambda1, args.lambda2, d_min=args.dmin, workers=args.workers)
-    table = sweep_markdown(cells)
-    print(table)
-    _write(args.json, json.dumps(cells, indent=2) + "\n", "cells")
-    _write(args.markdown, table, "table")
+    _emit(args, sweep_markdown(cells), cells, "cells")
     return 0
 
 
@@ -101,10 +105,7 @@ def _compare(args) -> int:
     load_scenario(args.scenario)
     params = IndexParams(d_min=args.dmin, lambda1=args.lambda1, lambda2=args.lambda2)
     runs = compare(args.scenario, args.algos, params, workers=args.workers)
-    table = compare_markdown(runs)
-    print(table)
-    _write(args.json, json.dumps(runs, indent=2) + "\n", "runs")
-    _write(args.markdown, table, "table")
+    _emit(args, compare_markdown(runs), runs, "runs")
     if args.png:
         try:
             import matplotlib  # noqa: F401
@@ -139,10 +140,7 @@ def _campaign(args) -> int:
     except RuntimeError as e:
         print(f"jssa: error: {e}", file=sys.stderr)
         return EXIT_USAGE
-    table = campaign_markdown(result)
-    print(table)
-    _write(args.json, json.dumps(result, indent=2) + "\n", "episodes")
-    _write(args.markdown, table, "table")
+    _emit(args, campaign_markdown(result), result, "episodes")
     return 0
 
 
