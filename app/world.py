@@ -14,7 +14,7 @@ from jssa.controller import Controller
 from jssa.human import HumanPose
 from jssa.robot import RobotModel
 from jssa.safety import IndexParams
-from jssa.scenario import ALGORITHMS, SCENARIOS, Scenario, load_scenario  # noqa: F401 (re-exported)
+from jssa.scenario import ALGORITHMS, SCENARIOS, Scenario, load_scenario  # noqa: F401  (ALGORITHMS: re-exported)
 from jssa.simulation import controller_for
 
 

@@ -104,7 +104,7 @@ class JerkPlanner:
     def segment(self, x0: np.ndarray, target: np.ndarray, scale: float | None = None) -> np.ndarray:
         """Jerks (N x n) from state x0 (3 x n) to rest at `target` (n,), all joints together."""
         scale = self.scale if scale is None else scale
-        lim, tau = self.limits, self.tau
+        lim = self.limits
         D = np.abs(target - x0[0])
         # minimum-jerk (quintic) peaks: v 1.875 D/T, a 5.77 D/T^2, j 60 D/T^3
         T = max(

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .experiments import (PAPER_COMPARISON, PAPER_TABLE_I, compare, compare_markdown, profile_figure, sweep,
+from .experiments import (PAPER_COMPARISON, compare, compare_markdown, profile_figure, sweep,
                           sweep_markdown)
 from .safety import IndexParams
 from .scenario import SCENARIOS

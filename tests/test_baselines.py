@@ -11,13 +11,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from helpers import RANDOM_STATE, assert_valid_output, pair_for, state_from_units
 from jssa.baselines import (
     CBFFilter, CBFParams, SSMFilter, SSMParams, brake_jerk, brake_time, joint_stop_reach,
     protective_separation_distance,
 )
 from jssa.geometry import OBSTACLE_ID_OFFSET
 from jssa.dynamics import TAU, cartesian_transition, step_joints
-from jssa.human import HumanPose, human_capsules
+from jssa.human import HumanPose
 from jssa.scenario import ALGORITHMS, load_scenario
 from jssa.safety import (
     FILTERS, FilterOutput, IndexParams, InvalidParameter, JSSAFilter, admissible_jerk, distance_derivatives,
@@ -27,13 +28,6 @@ from jssa.simulation import controller_for, run_scenario
 
 HYP = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 AC, BC = cartesian_transition(TAU)
-
-
-def pair_for(robot, distance_model, shape, q, pose, velocity=(0.0, 0.0, 0.0)):
-    robot.forward(q)
-    vel = np.zeros((6, 2, 3))
-    vel[...] = np.asarray(velocity, dtype=float)
-    return distance_model.critical_pair(human_capsules(pose, shape), vel)
 
 
 def inside_u(out: FilterOutput, q, dq, ddq, limits) -> bool:
@@ -144,32 +138,18 @@ def _filters(robot):
 
 
 @HYP
-@given(
-    q_unit=st.lists(st.floats(0.0, 1.0), min_size=6, max_size=6),
-    dq_unit=st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6),
-    ddq_unit=st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6),
-    u_unit=st.lists(st.floats(-2.0, 2.0), min_size=6, max_size=6),
-    x=st.floats(-0.3, 1.5), y=st.floats(-1.0, 1.0), yaw=st.floats(-np.pi, np.pi),
-    v=st.tuples(st.floats(-2, 2), st.floats(-2, 2), st.floats(-0.5, 0.5)),
-    algo=st.sampled_from(["ssm", "ssm_stopping", "cbf", "cbf_g1"]),
-)
+@given(**RANDOM_STATE, algo=st.sampled_from(["ssm", "ssm_stopping", "cbf", "cbf_g1"]))
 def test_baseline_output_is_finite_and_inside_u_for_random_states_and_humans(
         robot, shape, distance_model, q_unit, dq_unit, ddq_unit, u_unit, x, y, yaw, v, algo):
     lim = robot.limits
-    q = lim.lower + np.asarray(q_unit) * (lim.upper - lim.lower)
-    dq = np.asarray(dq_unit) * lim.velocity
-    ddq = np.asarray(ddq_unit) * lim.acceleration
-    u_nom = np.asarray(u_unit) * lim.jerk
+    q, dq, ddq, u_nom = state_from_units(lim, q_unit, dq_unit, ddq_unit, u_unit)
     pair = pair_for(robot, distance_model, shape, q, HumanPose(x, y, yaw), v)
     f = _filters(robot)[algo]
     if algo == "ssm_stopping":
         f.stopping = True  # a hysteresis of 10 m never lets go: the brake, whatever the state
     out = f(q, dq, ddq, u_nom, pair)
-    assert np.all(np.isfinite(out.u)) and out.u is not u_nom
-    assert inside_u(out, q, dq, ddq, lim)
-    assert np.all(np.abs(ddq + TAU * out.u) <= lim.acceleration * (1 + 1e-12))
-    assert all(math.isfinite(z) for z in (out.d, out.d_dot, out.d_ddot, out.phi, out.rel_velocity, out.rel_acceleration))
-    assert isinstance(out.active, bool) and isinstance(out.infeasible, bool)
+    assert out.u is not u_nom
+    assert_valid_output(out, q, dq, ddq, lim)
     if algo == "ssm_stopping":
         assert out.active and f.stopping
 

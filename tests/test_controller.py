@@ -4,7 +4,6 @@ what a user of the paper's method expects to see."""
 from __future__ import annotations
 
 import copy
-import math
 
 import numpy as np
 import pytest

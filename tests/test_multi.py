@@ -6,7 +6,7 @@ from hypothesis import given, settings, strategies as st
 
 from jssa.controller import Controller, ControllerConfig
 from jssa.geometry import DistanceModel
-from jssa.human import HumanPose, HumanShape, VelocityEstimator, human_capsules
+from jssa.human import HumanPose, HumanShape, human_capsules
 from jssa.multi import MultiJSSAFilter, MultiRowQP
 from jssa.safety import IndexParams, SafeControlQP, admissible_jerk, project_halfspace_box
 from jssa.scenario import load_scenario

@@ -11,8 +11,9 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from conftest import random_robot_state
+from helpers import RANDOM_STATE, assert_valid_output, pair_for, state_from_units
 from jssa.dynamics import TAU, cartesian_transition, step_joints
-from jssa.human import HumanPose, human_capsules
+from jssa.human import HumanPose
 from jssa.safety import (
     FILTERS, FilterOutput, IndexParams, InvalidParameter, JSSAFilter, NoFilter, SafeControlQP, SSAFilter,
     admissible_jerk, check_lambdas, distance_derivatives, index_bound, index_times_distance, linearized_constraint,
@@ -56,14 +57,6 @@ def moving_state_near_home(rng, robot):
     lim = robot.limits
     return (robot.home + rng.uniform(-0.3, 0.3, 6), rng.uniform(-0.3, 0.3, 6) * lim.velocity,
             rng.uniform(-0.5, 0.5, 6) * lim.acceleration)
-
-
-def pair_for(robot, distance_model, shape, q, pose, velocity=(0.0, 0.0, 0.0)):
-    robot.forward(q)
-    segs = human_capsules(pose, shape)
-    vel = np.zeros((6, 2, 3))
-    vel[...] = np.asarray(velocity, dtype=float)
-    return distance_model.critical_pair(segs, vel)
 
 
 def jssa_constraint(robot, params, q, dq, ddq, pair):
@@ -634,31 +627,13 @@ def test_make_filter_rejects_an_unknown_algorithm_listing_the_choices(robot):
 
 
 @HYP
-@given(
-    q_unit=st.lists(st.floats(0.0, 1.0), min_size=6, max_size=6),
-    dq_unit=st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6),
-    ddq_unit=st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6),
-    u_unit=st.lists(st.floats(-2.0, 2.0), min_size=6, max_size=6),
-    x=st.floats(-0.3, 1.5), y=st.floats(-1.0, 1.0), yaw=st.floats(-np.pi, np.pi),
-    v=st.tuples(st.floats(-2, 2), st.floats(-2, 2), st.floats(-0.5, 0.5)),
-    algo=st.sampled_from(["jssa", "ssa"]),
-)
+@given(**RANDOM_STATE, algo=st.sampled_from(["jssa", "ssa"]))
 def test_filter_output_is_finite_and_inside_u_for_random_states_and_humans(
         robot, shape, distance_model, q_unit, dq_unit, ddq_unit, u_unit, x, y, yaw, v, algo):
-    lim = robot.limits
-    q = lim.lower + np.asarray(q_unit) * (lim.upper - lim.lower)
-    dq = np.asarray(dq_unit) * lim.velocity
-    ddq = np.asarray(ddq_unit) * lim.acceleration
-    u_nom = np.asarray(u_unit) * lim.jerk
+    q, dq, ddq, u_nom = state_from_units(robot.limits, q_unit, dq_unit, ddq_unit, u_unit)
     pair = pair_for(robot, distance_model, shape, q, HumanPose(x, y, yaw), v)
-    f = _filters(robot)[algo]
-    out = f(q, dq, ddq, u_nom, pair)
-    lo, hi = admissible_jerk(ddq, lim, TAU, q, dq)
-    assert np.all(np.isfinite(out.u))
-    assert np.all(out.u >= lo) and np.all(out.u <= hi)
-    assert np.all(np.abs(ddq + TAU * out.u) <= lim.acceleration * (1 + 1e-12))
-    assert all(math.isfinite(z) for z in (out.d, out.d_dot, out.d_ddot, out.phi, out.rel_velocity, out.rel_acceleration))
-    assert isinstance(out.active, bool) and isinstance(out.infeasible, bool)
+    out = _filters(robot)[algo](q, dq, ddq, u_nom, pair)
+    assert_valid_output(out, q, dq, ddq, robot.limits)
 
 
 _FILTER_CACHE: dict = {}
