@@ -33,7 +33,7 @@ from jssa.human import HumanPose
 from jssa.safety import IndexParams
 
 from .inputs import HumanInput
-from jssa.tasks import HoldTask
+from jssa.tasks import HoldTask, at_rest
 
 STOP_TIME_LIMIT = 0.5
 """At shutdown, the longest the loop keeps ticking to bring the arm to rest (s)."""
@@ -266,10 +266,6 @@ class ControlLoop:
         self.latest = rec
         self.sink(rec)
 
-    def _at_rest(self) -> bool:
-        c = self.controller
-        return bool(np.all(np.abs(c.dq) < 1e-6) and np.all(np.abs(c.ddq) < 1e-6))
-
     def _run(self) -> None:
         tau = self.tau
         perf, sleep = time.perf_counter, time.sleep
@@ -289,7 +285,8 @@ class ControlLoop:
                         c.stop()
                     except Exception as e:  # noqa: BLE001
                         self._fault(e)
-                if stop_deadline is not None and (self._at_rest() or self._frozen or perf() > stop_deadline):
+                if stop_deadline is not None and (at_rest(self.controller.state) or self._frozen
+                                                  or perf() > stop_deadline):
                     return
                 deadline = t0 + k * tau
                 now = perf()
