@@ -27,8 +27,8 @@ With (6), phi-dot = -2 d d-dot - lambda1 d-ddot - lambda2 d-dddot, so phi-dot is
     phi-dot(x, u) = c0(x) - lambda2 g(x)' u,        g = J' e  (the directional jerk gain, m/rad),
     c0 = -2 d d-dot - lambda1 d-ddot - lambda2 [e' drift + 3 (dv'da - d-dot d-ddot) / rho].
 
-U is a box [lo, hi] (the jerk box, intersected with the next-acceleration box and the
-joint-limit braking box, `jssa.safety.admissible_jerk`), so the inner LP of (7) is solved at a
+U is a box [lo, hi] (the jerk box, intersected with the next-acceleration box and the jerks
+that hold the joint-limit indices, `jssa.safety.admissible_jerk`), so the inner LP of (7) is solved at a
 vertex, u*_i = hi_i if g_i > 0 else lo_i, in closed form:
 
     min_{u in U} phi-dot = c0 - lambda2 G(x),    G(x) = max_{u in U} e'J u = sum_i max(g_i hi_i, g_i lo_i).   (7')
@@ -43,10 +43,9 @@ Sampling the boundary (`sample_boundary_states`)
 1. A lambda-independent "kinematic" draw, in batches of BATCH from the generator (two calls
    with the same seed and workspace draw the same states whatever lambdas they place them for):
    (q_i, theta-dot_i, theta-ddot_i) of each joint uniform in [lower_i, upper_i] x
-   +-speed_fraction v_max_i x +-acc_fraction a_max_i, conditioned on the joint being able to
-   brake before its position limits and within its speed limit under some jerk of U (the
-   braking box of admissible_jerk is empty otherwise: such states are outside the set the
-   filter keeps invariant, never reached under it; viability is joint by joint, so the triples
+   +-speed_fraction v_max_i x +-acc_fraction a_max_i, conditioned on the joint state lying in
+   the set the joint-limit indices keep invariant (jssa.joint_limits.in_invariant_set: states
+   outside it are never reached under the filter; viability is joint by joint, so the triples
    that fail are redrawn alone, which is exact rejection sampling); a robot capsule uniformly
    among `capsules`; a seed point
    uniform on its axis plus an offset uniform in direction and in length up to `offset_radius`.
@@ -56,8 +55,9 @@ Sampling the boundary (`sample_boundary_states`)
    among the six of HumanShape; the human velocity uniform in direction and in speed on
    [0, human_speed_max] (m/s), zero acceleration (model (4)).
    U itself (admissible_jerk, per state, as the filter calls it) is computed only for the
-   states that get placed; rejected then: a state whose U fails the braking check (none seen:
-   the joint draw above already conditions on it, on a 33-jerk grid) and, if `min_gain` is set,
+   states that get placed; rejected then: a state whose U does not hold the joint-limit indices
+   at both ends (none seen: the joint draw above conditions on the invariant set) and, if
+   `min_gain` is set,
    one whose worst-case gain G(x) < min_gain.
 2. Placement on phi = 0. Along the ray, d-dot = e'dv is constant and d-ddot = s2 / rho + e'da with
    s2 = |dv|^2 - d-dot^2, so rho phi(rho) = 0 is the cubic
@@ -109,7 +109,7 @@ the continuum it holds under the stated assumption that the draws attain the ext
 not quite: W, V, A and D creep up with more draws (on the certified workspace of the tests,
 4096 -> 25600 draws moves K = D + 3 V A / rho_min from 12.6 to 15.1 m/s^3), so quote (SC) with
 the constants of a large draw and keep a margin. g_min is the constant that decides whether (SC)
-can hold at all: it is <= 0 on the full workspace (a joint the braking box forces to brake may
+can hold at all: it is <= 0 on the full workspace (a joint its limit index forces to brake may
 leave no jerk that helps, and the critical point may be unable to move along the normal), hence
 `min_gain`, which makes "G >= g0" part of the workspace's definition. Analytic bounds of A and D
 from the chain's link lengths exist but are an order of magnitude looser than the sampled
@@ -124,10 +124,11 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from .dynamics import TAU
+from .dynamics import TAU, step_joints
 from .human import HUMAN_CAPSULE_NAMES, HumanShape
+from .joint_limits import JointLimitIndex, in_invariant_set, joint_indices
 from .robot import Limits, RobotModel
-from .safety import IndexParams, _within_joint_limits, admissible_jerk, check_lambdas, distance_derivatives, safety_index
+from .safety import IndexParams, admissible_jerk, check_lambdas, distance_derivatives, joint_limit_index, safety_index
 
 BATCH = 256
 """Kinematic states drawn per batch (fixed, so the draws depend only on the seed)."""
@@ -216,19 +217,11 @@ def mobile_capsules(robot: RobotModel, probes: int = 8) -> list[int]:
 
 
 # ---- the kinematic draws (lambda-independent) ------------------------------------------------------
-def _viable(limits: Limits, q, dq, ddq, tau: float, grid: int = 33) -> np.ndarray:
-    """Elementwise over arrays of any shape (with `limits` arrays of that shape): is there a jerk
-    in the joint's jerk / next-acceleration box after which it can still brake before its
-    position limits and within its speed limit (jssa.safety._within_joint_limits, the test the
-    braking box of admissible_jerk bisects on)? Judged on `grid` jerks across the box; the
-    sampler then confirms every state with admissible_jerk itself."""
-    jmax, amax = limits.jerk, limits.acceleration
-    hi = np.minimum(jmax, np.maximum((amax - ddq) / tau, -jmax))
-    lo = np.maximum(-jmax, np.minimum((-amax - ddq) / tau, hi))
-    ok = np.zeros(np.shape(q), dtype=bool)
-    for t in np.linspace(0.0, 1.0, grid):
-        ok |= _within_joint_limits(q, dq, ddq, lo + t * (hi - lo), limits, tau, 0.0)
-    return ok
+def _viable(limits: Limits, q, dq, ddq, index: JointLimitIndex) -> np.ndarray:
+    """Elementwise over arrays of any shape (with `limits` and `index` arrays of that shape): is
+    the joint state in the set the joint-limit indices keep invariant
+    (jssa.joint_limits.in_invariant_set)? Outside it the filter never goes from rest."""
+    return in_invariant_set(q, dq, ddq, limits, index)
 
 
 def _limits_at(limits: Limits, shape, mask=None) -> Limits:
@@ -254,7 +247,8 @@ def draw_viable_joint_states(robot: RobotModel, n: int, rng: np.random.Generator
     q = rng.uniform(full.lower, full.upper)
     dq = rng.uniform(-1.0, 1.0, size=shape) * vmax
     ddq = rng.uniform(-1.0, 1.0, size=shape) * amax
-    bad = ~_viable(full, q, dq, ddq, ws.tau)
+    index = joint_limit_index(lim)
+    bad = ~_viable(full, q, dq, ddq, index)
     for _ in range(max_rounds):
         m = int(bad.sum())
         if m == 0:
@@ -264,7 +258,9 @@ def draw_viable_joint_states(robot: RobotModel, n: int, rng: np.random.Generator
         dqb = rng.uniform(-1.0, 1.0, size=m) * vmax[bad]
         ddqb = rng.uniform(-1.0, 1.0, size=m) * amax[bad]
         q[bad], dq[bad], ddq[bad] = qb, dqb, ddqb
-        still = ~_viable(sub, qb, dqb, ddqb, ws.tau)
+        sub_index = JointLimitIndex(*(np.broadcast_to(getattr(index, f), shape)[bad]
+                                      for f in ("lambda1", "lambda2", "mu", "margin")))
+        still = ~_viable(sub, qb, dqb, ddqb, sub_index)
         bad[bad] = still
     return q, dq, ddq
 
@@ -379,6 +375,7 @@ def ensure_U(robot: RobotModel, kin: KinematicStates, idx, ws: Workspace) -> Non
     lambda-independent but costs more than the rest of a draw, so it is computed only for the
     states that get placed (and for all of them by `sufficient_condition`)."""
     lim = robot.limits
+    joint_index = joint_limit_index(lim)
     for k in np.atleast_1d(idx):
         k = int(k)
         if kin.u_known[k]:
@@ -391,9 +388,9 @@ def ensure_U(robot: RobotModel, kin: KinematicStates, idx, ws: Workspace) -> Non
         kin.lo[k], kin.hi[k] = lo, hi
         g = kin.J[k].T @ kin.e[k]
         kin.gain[k] = float(np.sum(np.maximum(g * hi, g * lo)))
-        if not (_within_joint_limits(q, dq, ddq, lo, lim, ws.tau, 0.0).all()
-                and _within_joint_limits(q, dq, ddq, hi, lim, ws.tau, 0.0).all()):
-            kin.u_reason[k] = "joint limits: cannot brake"
+        if not all(np.all(phi <= 1e-9) for u in (lo, hi)
+                   for phi in joint_indices(*step_joints(q, dq, ddq, u, ws.tau), lim, joint_index)):
+            kin.u_reason[k] = "joint limits: index not held"
         elif ws.min_gain is not None and kin.gain[k] < ws.min_gain:
             kin.u_reason[k] = "gain below min_gain"
         else:

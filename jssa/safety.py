@@ -20,6 +20,7 @@ import piqp
 
 from .dynamics import cartesian_transition
 from .geometry import CriticalPair
+from .joint_limits import JointLimitIndex, joint_limit_jerk_bounds
 from .robot import Limits, RobotModel
 
 RHO_MIN = 1e-6
@@ -194,7 +195,8 @@ def stopping_distance(v: np.ndarray, a: np.ndarray, amax: np.ndarray, jmax: np.n
 
 def _within_joint_limits(q, dq, ddq, u, limits: Limits, tau: float, margin: float) -> np.ndarray:
     """Per joint: after one tick with jerk u, can the joint still brake before its position
-    limits (less `margin`, rad) and stay under its velocity limit?"""
+    limits (less `margin`, rad) and stay under its velocity limit? (The hardest brake of
+    `stopping_distance`: the check the joint-limit indices are held to in the tests.)"""
     t2, t3 = 0.5 * tau * tau, tau * tau * tau / 6.0
     p = q + tau * dq + t2 * ddq + t3 * u
     v = dq + tau * ddq + t2 * u
@@ -207,64 +209,35 @@ def _within_joint_limits(q, dq, ddq, u, limits: Limits, tau: float, margin: floa
     return up & down & (vpeak_up <= limits.velocity) & (vpeak_down >= -limits.velocity)
 
 
-def _far_from_limits(q, dq, ddq, limits: Limits, tau: float, margin: float) -> bool:
-    """Fast path of `admissible_jerk`: whatever jerk of the box is applied, can every joint still
-    brake inside its range and under its speed? (stopping_distance per joint, in plain floats:
-    six times cheaper than the same arithmetic on 6-vectors.)"""
-    t2 = 0.5 * tau * tau
-    for qi, vi, ai, J, A, up, low, vmax in zip(q.tolist(), dq.tolist(), ddq.tolist(), limits.jerk.tolist(),
-                                              limits.acceleration.tolist(), limits.upper.tolist(),
-                                              limits.lower.tolist(), limits.velocity.tolist()):
-        v = abs(vi) + tau * abs(ai) + t2 * J        # the fastest the joint can be after the tick
-        a = min(abs(ai) + tau * J, A)
-        t1 = (a + A) / J
-        v1 = max(v + a * t1 - 0.5 * J * t1 * t1, 0.0)
-        v_peak = v + a * a / (2.0 * J)
-        if v_peak > vmax:
-            return False
-        reach = abs(vi) * tau + v_peak * t1 + v1 * v1 / (2.0 * A) + v1 * A / (2.0 * J) + tau * tau * J
-        if qi + reach >= up - margin or qi - reach <= low + margin:
-            return False
-    return True
+_JOINT_INDEX: dict[int, tuple[Limits, JointLimitIndex]] = {}
+
+
+def joint_limit_index(limits: Limits) -> JointLimitIndex:
+    """The joint-limit indices of `limits` (`JointLimitIndex.from_limits`), computed once per
+    Limits object."""
+    entry = _JOINT_INDEX.get(id(limits))
+    if entry is None or entry[0] is not limits:
+        entry = _JOINT_INDEX[id(limits)] = (limits, JointLimitIndex.from_limits(limits))
+    return entry[1]
 
 
 def admissible_jerk(ddq: np.ndarray, limits: Limits, tau: float, q: np.ndarray | None = None,
-                    dq: np.ndarray | None = None, margin: float = 0.0, iters: int = 14) -> tuple[np.ndarray, np.ndarray]:
+                    dq: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """U: the jerk box intersected with the jerks that keep the next joint acceleration within
-    its limit, |ddq + tau u| <= a_max, and (given q and dq) with the jerks after which every
-    joint can still brake before its position range and within its speed limit (the paper's U
-    has no state limits; without them a cornered arm is driven through its joint stops).
+    its limit, |ddq + tau u| <= a_max, and (given q and dq) with the jerks that hold the
+    joint-limit indices of the form (6) (`jssa.joint_limits`: each joint's range and speed).
+    The paper's U has no state limits; without them a cornered arm is driven through its joint
+    stops. Where an index asks for more than the acceleration box allows, the box wins.
     Returns (lo, hi) (rad/s^3), lo <= hi always."""
     jmax, amax = limits.jerk, limits.acceleration
     hi = np.minimum(jmax, np.maximum((amax - ddq) / tau, -jmax))
     lo = np.maximum(-jmax, np.minimum((-amax - ddq) / tau, hi))
-    if q is None or _far_from_limits(q, dq, ddq, limits, tau, margin):
+    if q is None:
         return lo, hi
-    ok_hi = _within_joint_limits(q, dq, ddq, hi, limits, tau, margin)
-    ok_lo = _within_joint_limits(q, dq, ddq, lo, limits, tau, margin)
-    if ok_hi.all() and ok_lo.all():
-        return lo, hi
-    # the state limits are monotone in u: bisect the bound of each joint that violates them
-    mid0 = np.clip(np.zeros_like(hi), lo, hi)
-    ok_mid0 = _within_joint_limits(q, dq, ddq, mid0, limits, tau, margin)
-    new_hi, new_lo = hi.copy(), lo.copy()
-    for bound, ok, sign in ((new_hi, ok_hi, 1.0), (new_lo, ok_lo, -1.0)):
-        bad = ~ok
-        if not bad.any():
-            continue
-        inner = np.where(ok_mid0, mid0, -sign * jmax)  # a jerk that is (hopefully) admissible
-        inner = np.clip(inner, lo, hi)
-        outer = bound.copy()
-        for _ in range(iters):
-            mid = 0.5 * (inner + outer)
-            probe = np.where(bad, mid, bound)
-            good = _within_joint_limits(q, dq, ddq, probe, limits, tau, margin)
-            inner = np.where(bad & good, mid, inner)
-            outer = np.where(bad & ~good, mid, outer)
-        bound[bad] = inner[bad]
-    new_hi = np.maximum(new_hi, lo)
-    new_lo = np.minimum(np.maximum(new_lo, lo), new_hi)
-    return new_lo, new_hi
+    state_lo, state_hi = joint_limit_jerk_bounds(q, dq, ddq, limits, tau, joint_limit_index(limits))
+    hi = np.maximum(np.minimum(hi, state_hi), lo)
+    lo = np.minimum(np.maximum(lo, state_lo), hi)
+    return lo, hi
 
 
 # ---- the safe control (14) ------------------------------------------------------------------

@@ -20,8 +20,9 @@ from jssa.geometry import OBSTACLE_ID_OFFSET
 from jssa.dynamics import TAU, cartesian_transition, step_joints
 from jssa.human import HumanPose
 from jssa.scenario import ALGORITHMS, load_scenario
+from jssa.joint_limits import in_invariant_set
 from jssa.safety import (
-    FILTERS, FilterOutput, IndexParams, InvalidParameter, JSSAFilter, admissible_jerk, distance_derivatives,
+    FILTERS, FilterOutput, IndexParams, InvalidParameter, JSSAFilter, admissible_jerk, joint_limit_index, distance_derivatives,
     linearized_constraint, make_filter, predicted_relative_state, safety_index,
 )
 from jssa.simulation import controller_for, run_scenario
@@ -156,9 +157,13 @@ def test_baseline_output_is_finite_and_inside_u_for_random_states_and_humans(
 
 # ---- ssm -----------------------------------------------------------------------------------------
 def moving_arm(rng, robot):
+    """A moving arm near home, in the set its joint-limit indices keep (the states it reaches)."""
     lim = robot.limits
-    return (robot.home + rng.uniform(-0.3, 0.3, 6), rng.uniform(-0.4, 0.4, 6) * lim.velocity,
-            rng.uniform(-0.3, 0.3, 6) * lim.acceleration)
+    while True:
+        q, dq, ddq = (robot.home + rng.uniform(-0.3, 0.3, 6), rng.uniform(-0.4, 0.4, 6) * lim.velocity,
+                      rng.uniform(-0.3, 0.3, 6) * lim.acceleration)
+        if np.all(in_invariant_set(q, dq, ddq, lim, joint_limit_index(lim))):
+            return q, dq, ddq
 
 
 def test_ssm_brakes_the_arm_to_rest_within_s_s_and_t_s_when_a_person_stands_within_s_p(robot, distance_model, shape, rng):

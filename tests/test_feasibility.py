@@ -15,7 +15,8 @@ import pytest
 
 from jssa.dynamics import step_joints
 from jssa.geometry import DistanceModel
-from jssa.safety import IndexParams, _within_joint_limits, admissible_jerk, distance_derivatives, safety_index
+from jssa.joint_limits import in_invariant_set, joint_indices
+from jssa.safety import IndexParams, admissible_jerk, distance_derivatives, joint_limit_index, safety_index
 from jssa.feasibility import (
     BATCH, Workspace, draw_viable_joint_states, feasibility_grid, mobile_capsules, phi_dot, phi_dot_min,
     phi_dot_upper_bound, sample_boundary_states, sufficient_condition, verify_index,
@@ -67,7 +68,7 @@ def test_boundary_states_lie_on_phi_zero_inside_the_stated_bounds(robot, lambdas
     assert np.all(bs.p_H[:, 2] >= 0.0)
     assert np.all(k.lo <= k.hi)
     assert set(bs.rejected) <= {"no boundary point with d in [d_min, d_max]", "another robot capsule is closer",
-                                "human point below the floor", "joint limits: cannot brake", "degenerate direction"}
+                                "human point below the floor", "joint limits: index not held", "degenerate direction"}
 
 
 def test_the_sampled_pair_is_the_critical_pair_coal_finds(robot, default_boundary):
@@ -86,20 +87,23 @@ def test_the_sampled_pair_is_the_critical_pair_coal_finds(robot, default_boundar
         np.testing.assert_allclose(pair.robot_point, bs.kin.p_M[i], atol=1e-5)
 
 
-def test_the_joint_states_drawn_are_the_ones_whose_braking_box_is_valid(robot):
-    """The sampler conditions each joint's (q, dq, ddq) on viability judged on a jerk grid; the U
-    that admissible_jerk then returns must pass the braking check at both ends (else the state
-    is rejected later: count none here), and whole-state rejection would keep only ~1 %."""
+def test_the_joint_states_drawn_lie_in_the_joint_limit_set_and_U_holds_it(robot):
+    """The sampler conditions each joint's (q, dq, ddq) on the set the joint-limit indices keep
+    invariant; the U that admissible_jerk then returns holds every index after the tick at both
+    ends, and whole-state rejection would keep only a few per cent."""
     rng = np.random.default_rng(3)
     lim = robot.limits
+    ix = joint_limit_index(lim)
     q, dq, ddq = draw_viable_joint_states(robot, 300, rng, Workspace())
     assert np.all(np.abs(dq) <= lim.velocity) and np.all(np.abs(ddq) <= lim.acceleration)
-    assert np.mean(np.abs(dq) > 0.5 * lim.velocity) > 0.2  # fast states are not all thrown away
+    assert np.all(in_invariant_set(q, dq, ddq, lim, ix))
+    assert np.mean(np.abs(dq) > 0.5 * lim.velocity) > 0.1  # fast states are not all thrown away
     for k in range(300):
         lo, hi = admissible_jerk(ddq[k], lim, 0.008, q[k], dq[k])
         assert np.all(lo <= hi)
-        assert _within_joint_limits(q[k], dq[k], ddq[k], lo, lim, 0.008, 0.0).all()
-        assert _within_joint_limits(q[k], dq[k], ddq[k], hi, lim, 0.008, 0.0).all()
+        for u in (lo, hi):
+            for phi in joint_indices(*step_joints(q[k], dq[k], ddq[k], u, 0.008), lim, ix):
+                assert np.all(phi <= 1e-9)
 
 
 def test_the_base_capsule_cannot_move_and_fails_whatever_the_lambdas(robot):

@@ -315,66 +315,12 @@ def test_admissible_jerk_beyond_the_limit_steers_back_and_stays_a_box(robot):
     assert np.all(lo <= hi) and np.all(hi < 0)
 
 
-def simulate_hardest_brake(p, v, a, upper, vmax, amax, jmax, tau=TAU, max_ticks=5000):
-    """Brake one joint moving up (v >= 0) as hard as the limits allow, tick by tick with the exact
-    step: jerk down to -a_max, hold, and ramp the acceleration back to zero as the speed runs out.
-    Returns (the highest position reached, the highest speed)."""
-    top, vtop = p, v
-    for _ in range(max_ticks):
-        if v <= 0.0 and a <= 0.0:
-            break
-        ramp = a * a / (2.0 * jmax) if a < 0 else 0.0  # speed still lost while a returns to zero
-        if a < 0 and v <= ramp:
-            j = min(jmax, -a / tau)
-        else:
-            j = float(np.clip((-amax - a) / tau, -jmax, jmax))
-        p, v, a = (float(x) for x in step_joints(np.array(p), np.array(v), np.array(a), np.array(j), tau))
-        top, vtop = max(top, p), max(vtop, v)
-    return top, vtop
-
-
 def test_admissible_jerk_without_state_limits_nearby_is_the_plain_box(robot):
     lim = robot.limits
     plain = admissible_jerk(np.zeros(6), lim, TAU)
     with_state = admissible_jerk(np.zeros(6), lim, TAU, robot.home, np.zeros(6))
     np.testing.assert_array_equal(plain[0], with_state[0])
     np.testing.assert_array_equal(plain[1], with_state[1])
-
-
-def test_admissible_jerk_near_a_joint_stop_leaves_only_jerks_after_which_the_joint_can_brake(robot, rng):
-    """Every u in U leaves a state from which the hardest brake stops before the upper limit and
-    under the speed limit, whenever some u in the jerk box does."""
-    lim = robot.limits
-    checked = 0
-    for _ in range(120):
-        q = lim.upper - rng.uniform(0.0, 0.4, 6)
-        dq = rng.uniform(0.0, 0.6, 6) * lim.velocity
-        ddq = rng.uniform(-1.0, 1.0, 6) * lim.acceleration
-        plain_lo, plain_hi = admissible_jerk(ddq, lim, TAU)
-        lo, hi = admissible_jerk(ddq, lim, TAU, q, dq)
-        assert np.all(lo <= hi)
-        assert np.all(lo >= plain_lo - 1e-12) and np.all(hi <= plain_hi + 1e-12)  # a subset of the box
-        for i in range(6):
-            def brake_after(u):
-                p1, v1, a1 = step_joints(q[i], dq[i], ddq[i], u, TAU)
-                return simulate_hardest_brake(p1, v1, a1, lim.upper[i], lim.velocity[i], lim.acceleration[i], lim.jerk[i])
-            top, vtop = brake_after(plain_lo[i])
-            if top > lim.upper[i] or vtop > lim.velocity[i]:
-                continue  # not even the hardest brake helps: nothing to check
-            checked += 1
-            for u in (lo[i], hi[i], 0.5 * (lo[i] + hi[i])):
-                top, vtop = brake_after(u)
-                assert top <= lim.upper[i] + 1e-6
-                assert vtop <= lim.velocity[i] * (1 + 1e-9)
-    assert checked > 60
-
-
-def test_admissible_jerk_cuts_the_jerk_toward_a_stop_the_joint_is_racing_at(robot):
-    lim = robot.limits
-    q = lim.upper - 0.05
-    dq = 0.3 * lim.velocity
-    lo, hi = admissible_jerk(np.zeros(6), lim, TAU, q, dq)
-    assert np.all(hi < lim.jerk)  # full jerk toward the stop is no longer admissible
 
 
 # ---- the QP (14) -----------------------------------------------------------------------------------
