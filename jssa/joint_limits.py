@@ -72,10 +72,38 @@ def joint_indices(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, limits: Limits
     return pos_up, pos_down, vel_up, vel_down
 
 
-def _target(phi: np.ndarray, decay: np.ndarray, tau: float) -> np.ndarray:
-    """The bound b of phi(x_{k+1}) <= b: 0 inside the set (the paper's rule); outside it the
-    index must fall with the time constant of its own first coefficient, b = (1 - tau/T) phi."""
-    return np.where(phi <= 0.0, 0.0, phi * np.maximum(0.0, 1.0 - tau / decay))
+class TickBounds:
+    """`joint_limit_jerk_bounds` for one robot, index and tau, precomputed. The four indices of a
+    joint are the rows of one linear map of its state, phi = c_q q + c_v dq + c_a ddq + c_0, so
+    the whole computation is a dozen array operations on (4, n) arrays (rows: q+, q-, v+, v-)."""
+
+    def __init__(self, limits: Limits, tau: float, index: JointLimitIndex):
+        t2, t3 = 0.5 * tau * tau, tau * tau * tau / 6.0
+        one, zero = np.ones_like(index.lambda1), np.zeros_like(index.lambda1)
+        sign = np.array([1.0, -1.0, 1.0, -1.0])[:, None]
+        lam1, lam2, mu = index.lambda1, index.lambda2, index.mu
+        self.c_q = sign * np.stack([one, one, zero, zero])
+        self.c_v = sign * np.stack([lam1, lam1, one, one])
+        self.c_a = sign * np.stack([lam2, lam2, mu, mu])
+        self.c_0 = np.stack([index.margin - limits.upper, limits.lower + index.margin, -limits.velocity, -limits.velocity])
+        # phi at u = 0 after the tick, minus phi now: tau dq + (tau^2/2 + lambda1 tau) ddq, tau ddq
+        self.d_v = sign * np.stack([tau * one, tau * one, zero, zero])
+        self.d_a = sign * np.stack([t2 + lam1 * tau, t2 + lam1 * tau, tau * one, tau * one])
+        g_q = t3 + lam1 * t2 + lam2 * tau
+        g_v = t2 + mu * tau
+        self.inv_gain = 1.0 / (sign * np.stack([g_q, g_q, g_v, g_v]))
+        # outside the set the index must fall with the time constant of its first coefficient
+        self.decay = np.maximum(0.0, 1.0 - tau / np.stack([lam1, lam1, mu, mu]))
+
+    def __call__(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        now = self.c_q * q + self.c_v * dq + self.c_a * ddq + self.c_0
+        free = now + self.d_v * dq + self.d_a * ddq
+        target = np.maximum(now, 0.0) * self.decay
+        u = (target - free) * self.inv_gain
+        return np.maximum(u[1], u[3]), np.minimum(u[0], u[2])
+
+
+_TICK_BOUNDS: dict[tuple[int, float], tuple[JointLimitIndex, Limits, TickBounds]] = {}
 
 
 def joint_limit_jerk_bounds(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, limits: Limits, tau: float,
@@ -87,20 +115,15 @@ def joint_limit_jerk_bounds(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, limi
         phi_q+(x+) = phi_q+(x+ at u = 0) + g_q u,   g_q = tau^3/6 + lambda1 tau^2/2 + lambda2 tau,
         phi_v+(x+) = phi_v+(x+ at u = 0) + g_v u,   g_v = tau^2/2 + mu tau,
 
-    and the same with the signs flipped for the lower sides. Returns (lo, hi) per joint, possibly
-    lo > hi (the caller intersects them with its box and decides)."""
-    t2, t3 = 0.5 * tau * tau, tau * tau * tau / 6.0
-    q1 = q + tau * dq + t2 * ddq
-    dq1 = dq + tau * ddq
-    now = joint_indices(q, dq, ddq, limits, index)
-    free = joint_indices(q1, dq1, ddq, limits, index)   # the indices after the tick at u = 0
-    g_q = t3 + index.lambda1 * t2 + index.lambda2 * tau
-    g_v = t2 + index.mu * tau
-    hi = np.minimum((_target(now[0], index.lambda1, tau) - free[0]) / g_q,
-                    (_target(now[2], index.mu, tau) - free[2]) / g_v)
-    lo = np.maximum((free[1] - _target(now[1], index.lambda1, tau)) / g_q,
-                    (free[3] - _target(now[3], index.mu, tau)) / g_v)
-    return lo, hi
+    and the same with the signs flipped for the lower sides. The bound b is 0 inside the set
+    (the paper's rule); outside it the index must fall with the time constant of its first
+    coefficient, b = (1 - tau / lambda1) phi (mu for the speed). Returns (lo, hi) per joint,
+    possibly lo > hi (the caller intersects them with its box and decides)."""
+    key = (id(index), tau)
+    entry = _TICK_BOUNDS.get(key)
+    if entry is None or entry[0] is not index or entry[1] is not limits:
+        entry = _TICK_BOUNDS[key] = (index, limits, TickBounds(limits, tau, index))
+    return entry[2](q, dq, ddq)
 
 
 def time_constants(index: JointLimitIndex) -> tuple[np.ndarray, np.ndarray]:
