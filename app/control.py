@@ -1,7 +1,7 @@
 """The control thread: one `Controller.step` every tau = 8 ms on absolute deadlines.
 
-Each tick reads the latest human pose (the lock-protected snapshot in `HumanInput`), steps the
-controller, measures its own timing, and hands a `TickRecord` on: a reference swap for the scene
+Each tick reads the latest pose of every person (the lock-protected snapshots in `People`),
+steps the controller, measures its own timing, and hands a `TickRecord` on: a reference swap for the scene
 thread (`latest`) and a non-blocking `sink` (the rerun publisher's queue). No I/O happens here:
 no viser, no rerun, no printing, no files.
 
@@ -11,7 +11,9 @@ Deadlines are k * tau from the start (no drift). When the thread wakes more than
 An exception inside a tick brings the arm to a jerk-bounded stop (`Controller.stop`, then a task
 that never plans) and keeps the loop alive; the error is kept for the GUI and passed to the sink.
 `reset` clears it. Commands from the GUI (`submit`) run on this thread between two ticks, so the
-controller is only ever touched by this thread.
+controller is only ever touched by this thread. `swap_at_rest` changes the controller while the
+arm moves (another number of people): the running one brings the arm to a bounded-jerk stop, still
+filtering, and the new one takes over from rest at that posture with the same task.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import threading
 import time
 import traceback
 from concurrent.futures import Future
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -32,8 +34,9 @@ from jssa.dynamics import TAU
 from jssa.human import HumanPose
 from jssa.safety import IndexParams
 
-from .inputs import HumanInput
 from jssa.tasks import HoldTask, at_rest
+
+from .inputs import HumanInput, People
 
 STOP_TIME_LIMIT = 0.5
 """At shutdown, the longest the loop keeps ticking to bring the arm to rest (s)."""
@@ -45,6 +48,9 @@ frozen where it is until reset)."""
 WINDOW = 250
 """Ticks in the timing window shown in the GUI (2 s)."""
 
+SWAP_LIMIT_TICKS = 375
+"""`swap_at_rest` gives up when the arm is not at rest after this many ticks (3 s)."""
+
 
 @dataclass
 class TickRecord:
@@ -53,7 +59,7 @@ class TickRecord:
 
     seq: int
     tick: Tick
-    pose: HumanPose
+    pose: HumanPose      # the first person's
     wake: float          # time.perf_counter() when the thread woke for this tick (s)
     period: float
     lateness: float
@@ -67,6 +73,7 @@ class TickRecord:
     triggers: int
     infeasible: int
     planner_error: str | None = None  # the controller's last planning problem (it keeps going)
+    poses: list[HumanPose] = field(default_factory=list)  # every person's, person 1 first
 
 
 @dataclass
@@ -95,13 +102,23 @@ class LoopStats:
     error: str | None
 
 
+@dataclass
+class _PendingSwap:
+    controller: Controller
+    give: Callable[[Controller, str], None]
+    on_swap: Callable[["ControlLoop"], None] | None
+    future: Future
+    limit: int
+    ticks_left: int = 0
+
+
 class ControlLoop:
     """The 125 Hz control thread around one `Controller` (replaceable by `swap`)."""
 
-    def __init__(self, controller: Controller, human: HumanInput, sink: Callable[[object], None] | None = None,
+    def __init__(self, controller: Controller, people: People | HumanInput, sink: Callable[[object], None] | None = None,
                  tau: float = TAU, world: int = 0, task: str = "home"):
         self.controller = controller
-        self.human = human
+        self.people = people if isinstance(people, People) else People([people])
         self.sink = sink or (lambda item: None)
         self.tau = tau
         self.world = world
@@ -113,6 +130,8 @@ class ControlLoop:
         self.faults = 0
         self.error: str | None = None
         self.paused = False
+        self.sim_k = 0  # ticks stepped over the session: the clock of scenario playback
+        self._pending: _PendingSwap | None = None
         self._consecutive_faults = 0
         self._frozen = False
         self._commands: queue.SimpleQueue = queue.SimpleQueue()
@@ -177,9 +196,77 @@ class ControlLoop:
         self._frozen = False
         self._consecutive_faults = 0
 
+    def swap_at_rest(self, controller: Controller, give: Callable[[Controller, str], None],
+                     on_swap: Callable[["ControlLoop"], None] | None = None,
+                     limit_ticks: int = SWAP_LIMIT_TICKS) -> Future:
+        """Any thread. Bring the arm to a bounded-jerk stop with the running controller (its
+        filter still acting), then, at the first tick the arm is at rest, continue with
+        `controller` reset to that posture and given the same task; `on_swap(loop)` runs on this
+        thread just before. The future gets None at the swap, or RuntimeError when the arm is
+        not at rest within `limit_ticks` (the running controller then gets its task back) or the
+        loop is paused while the arm moves."""
+        done: Future = Future()
+
+        def begin(loop: "ControlLoop") -> None:
+            if loop._pending is not None:
+                raise RuntimeError("another change of the controller is under way")
+            c = loop.controller
+            moving = not at_rest(c.state)
+            if moving and (loop.paused or loop._frozen):
+                raise RuntimeError("the arm is halted while moving (paused or in fault): resume or reset first")
+            loop._pending = _PendingSwap(controller, give, on_swap, done, limit_ticks, limit_ticks)
+            if moving:
+                c.set_task(HoldTask(c.robot, c.planner))
+                c.stop()
+            loop._try_swap()
+
+        def started(f: Future) -> None:
+            if f.exception() is not None and not done.done():
+                done.set_exception(f.exception())
+
+        self.submit(begin).add_done_callback(started)
+        return done
+
+    def _try_swap(self) -> None:
+        p = self._pending
+        if p is None:
+            return
+        c = self.controller
+        if self._stop.is_set():
+            self._pending = None
+            p.future.set_exception(RuntimeError("the control loop is stopping"))
+        elif at_rest(c.state):
+            self._pending = None
+            try:
+                p.controller.reset(c.q.copy())
+                p.give(p.controller, self.task)
+                if p.on_swap is not None:
+                    p.on_swap(self)
+            except Exception as e:  # noqa: BLE001 - handed to the caller; the old controller goes on
+                self._give_back(p)
+                p.future.set_exception(e)
+                return
+            self.swap(p.controller, self.world, self.task)
+            p.future.set_result(None)
+        elif p.ticks_left <= 0:
+            self._pending = None
+            self._give_back(p)
+            p.future.set_exception(RuntimeError(
+                f"the arm did not come to rest within {p.limit * self.tau:g} s (the safe control kept "
+                "moving it?); nothing changed, try again"))
+        else:
+            p.ticks_left -= 1
+
+    def _give_back(self, p: _PendingSwap) -> None:
+        """A swap that did not happen: the running controller gets its task back."""
+        try:
+            p.give(self.controller, self.task)
+        except Exception as e:  # noqa: BLE001 - as a failing tick: stop the arm, keep the loop
+            self._fault(e)
+
     def now(self) -> float:
-        """Simulated time of the next tick (s)."""
-        return self.controller.k * self.controller.config.tau
+        """Simulated time of the next tick (s), over the whole session."""
+        return self.sim_k * self.tau
 
     # ---- statistics (any thread) -------------------------------------------------------------
     def stats(self) -> LoopStats:
@@ -250,18 +337,19 @@ class ControlLoop:
         if self.paused or self._frozen:
             return
         try:
-            pose = self.human.pose_at(c.k * c.config.tau)
-            tick = c.step(pose)
+            poses = self.people.poses_at(self.sim_k * self.tau, c.people)
+            tick = c.step(poses)
         except Exception as e:  # noqa: BLE001 - any failure: stop the arm, keep the loop
             self._fault(e)
             return
+        self.sim_k += 1
         self._consecutive_faults = 0
         step = time.perf_counter() - t_start
         i = self.seq % WINDOW
         self._period[i], self._lateness[i], self._step[i] = period, lateness, step
-        rec = TickRecord(self.seq, tick, pose, t_start, period, lateness, step, self.overruns, self.missed,
+        rec = TickRecord(self.seq, tick, poses[0], t_start, period, lateness, step, self.overruns, self.missed,
                          c.config.algorithm, c.config.params, self.world, self.task, c.triggers, c.infeasible_count,
-                         getattr(c, "last_error", None))
+                         getattr(c, "last_error", None), poses)
         self.seq += 1
         self.latest = rec
         self.sink(rec)
@@ -302,11 +390,14 @@ class ControlLoop:
                 last = now
                 self._drain_commands()
                 self._step_once(period, lateness, now)
+                self._try_swap()
                 k += 1
                 if perf() > t0 + k * tau:  # this tick's work ran past the next deadline
                     self.overruns += 1
         finally:
             self._stopped.set()
+            if self._pending is not None and not self._pending.future.done():
+                self._pending.future.set_exception(RuntimeError("the control loop has stopped"))
             # fail the commands that will never run
             while True:
                 try:

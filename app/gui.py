@@ -12,17 +12,20 @@ import html
 import math
 from typing import TYPE_CHECKING
 
+from jssa.geometry import OBSTACLE_ID_OFFSET, PERSON_STRIDE
 from jssa.human import HUMAN_CAPSULE_NAMES
-from jssa.geometry import OBSTACLE_ID_OFFSET
 
 from .control import fmt_ms
-from .world import ALGORITHMS, TASK_LABEL, TASKS, shipped_scenarios
+from .inputs import MAX_PEOPLE
+from .world import ALGORITHMS, TASK_LABEL, shipped_scenarios
 
 if TYPE_CHECKING:  # pragma: no cover
     from .server import DemoApp
 
 RECORD_START = "Start recording"
 RECORD_STOP = "Stop recording"
+ADD_PERSON = "Add person"
+REMOVE_PERSON = "Remove person"
 
 
 def _from_client(event) -> bool:
@@ -49,9 +52,13 @@ class DemoGui:
             self.d_min = gui.add_number("d_min (m)", p.d_min, step=0.01, hint="safety margin (m)")
             self.safety_msg = gui.add_markdown("")
         with gui.add_folder("Task"):
-            self.task = gui.add_dropdown("task", tuple(TASKS), initial_value=TASK_LABEL.get(app.task, "home"))
+            self.task = gui.add_dropdown("task", app.task_labels, initial_value=TASK_LABEL.get(app.task, "home"))
             self.pause = gui.add_button("Pause")
             self.reset = gui.add_button("Reset (arm home, human back)")
+        with gui.add_folder("People"):
+            self.add_person = gui.add_button(ADD_PERSON, hint=f"another person with their own gizmos (at most {MAX_PEOPLE})")
+            self.remove_person = gui.add_button(REMOVE_PERSON, hint="the last person added leaves")
+            self.people_msg = gui.add_markdown("")
         with gui.add_folder("Scenario"):
             names = shipped_scenarios()
             self.scenario = gui.add_dropdown("shipped", names, initial_value=names[0] if names else "")
@@ -67,6 +74,9 @@ class DemoGui:
         self.lambda2.on_update(self._on_safety)
         self.d_min.on_update(self._on_safety)
         self.task.on_update(self._on_task)
+        self.add_person.on_click(self._on_add_person)
+        self.remove_person.on_click(self._on_remove_person)
+        self.show_people()
         self.pause.on_click(self._on_pause)
         self.reset.on_click(self._on_reset)
         self.play.on_click(self._on_play)
@@ -94,6 +104,19 @@ class DemoGui:
                 self.task.value = TASK_LABEL.get(self.app.task, "home")
             self.safety_msg.content = message
 
+    async def _on_add_person(self, event) -> None:
+        async with self.app.gui_lock:
+            self.people_msg.content = "adding a person (the arm comes to rest first) ..."
+            ok, message = await self.app.add_person()
+            self.people_msg.content = message
+            self.show_people()
+
+    async def _on_remove_person(self, event) -> None:
+        async with self.app.gui_lock:
+            ok, message = await self.app.remove_person()
+            self.people_msg.content = message
+            self.show_people()
+
     async def _on_pause(self, event) -> None:
         async with self.app.gui_lock:
             paused = await self.app.toggle_pause()
@@ -111,6 +134,7 @@ class DemoGui:
             self.show_safety()
             self.task.value = TASK_LABEL.get(self.app.task, "home")
             self.pause.label = "Pause"
+            self.show_people()
 
     async def _on_record(self, event) -> None:
         async with self.app.gui_lock:
@@ -131,6 +155,12 @@ class DemoGui:
         self.lambda1.value = float(app.params.lambda1)
         self.lambda2.value = float(app.params.lambda2)
         self.d_min.value = float(app.params.d_min)
+
+    def show_people(self) -> None:
+        """Enable Add / Remove person as the number of people allows."""
+        n = len(self.app.people)
+        self.add_person.disabled = n >= MAX_PEOPLE
+        self.remove_person.disabled = n <= 1
 
     def show_recording(self, active: bool, message: str) -> None:
         self._record_label(active)
@@ -163,16 +193,33 @@ def _num(v, fmt: str = ".3f") -> str:
 
 
 def agent_name(agent_id: int) -> str:
-    if 1 <= agent_id <= len(HUMAN_CAPSULE_NAMES):
-        return f"human {agent_id} ({HUMAN_CAPSULE_NAMES[agent_id - 1]})"
-    return f"obstacle {agent_id - OBSTACLE_ID_OFFSET + 1}"
+    """'person 2 head (agent 11)', 'obstacle 1 (agent 100)'."""
+    if agent_id >= OBSTACLE_ID_OFFSET:
+        return f"obstacle {agent_id - OBSTACLE_ID_OFFSET + 1} (agent {agent_id})"
+    person, capsule = divmod(agent_id - 1, PERSON_STRIDE)
+    part = HUMAN_CAPSULE_NAMES[capsule] if capsule < len(HUMAN_CAPSULE_NAMES) else f"capsule {capsule + 1}"
+    return f"person {person + 1} {part} (agent {agent_id})"
+
+
+def closest_person(agent_id: int) -> int | None:
+    """The person (1, 2, ...) an agent id belongs to; None for an obstacle."""
+    return None if agent_id >= OBSTACLE_ID_OFFSET else (agent_id - 1) // PERSON_STRIDE + 1
+
+
+def _pose_text(pose, playing: bool) -> str:
+    return (f"x {pose.x:.3f} m, y {pose.y:.3f} m, heading {math.degrees(pose.yaw):.1f} deg"
+            + (" (playing)" if playing else ""))
+
+
+def _hand_text(pose) -> str:
+    return "-" if pose.right_hand is None else "x {:.3f}, y {:.3f}, z {:.3f} m".format(*(float(v) for v in pose.right_hand))
 
 
 def status_markdown(app: "DemoApp") -> str:
     """The status panel as a markdown table (the headless tests read it too)."""
     rec = app.loop.latest
     st = app.loop.stats()
-    pose = app.human.pose()
+    people = list(app.people)
     rows = []
     if rec is not None:
         t = rec.tick
@@ -186,17 +233,21 @@ def status_markdown(app: "DemoApp") -> str:
         ]
     else:
         rows.append(("distance", "-"))
+    closest = closest_person(rec.tick.pair.agent_id) if rec is not None else None
+    rows.append(("people", f"{len(people)}" + (f", closest: person {closest}" if closest and len(people) > 1 else "")))
     rows += [
         ("step time", f"{fmt_ms(st.step_mean_ms)} ms (max {fmt_ms(st.step_max_ms)})"),
         ("loop period", f"{fmt_ms(st.period_mean_ms)} ms (max {fmt_ms(st.period_max_ms)})"),
         ("lateness", f"max {fmt_ms(st.lateness_max_ms)} ms (p99 {fmt_ms(st.lateness_p99_ms)})"),
         ("overruns / missed", f"{st.overruns} / {st.missed}"),
         ("loop", st.state + (f": {st.error}" if st.error else "")),
-        ("human", f"x {pose.x:.3f} m, y {pose.y:.3f} m, heading {math.degrees(pose.yaw):.1f} deg"
-                  + (" (playing)" if app.human.playing else "")),
-        ("hand", "-" if pose.right_hand is None else
-         "x {:.3f}, y {:.3f}, z {:.3f} m".format(*(float(v) for v in pose.right_hand))),
-        ("refused input", app.human.count_summary()),
+    ]
+    for i, human in enumerate(people):
+        pose, n = human.pose(), "" if i == 0 else f" {i + 1}"
+        rows += [(f"human{n}", _pose_text(pose, human.playing)), (f"hand{n}", _hand_text(pose))]
+    rows += [
+        ("refused input", app.people.count_summary()),
+        ("robot", app.robot_label),
         ("applied", f"{app.algorithm}, lambda1 {app.params.lambda1:g}, lambda2 {app.params.lambda2:g}, "
                     f"d_min {app.params.d_min:g}, task {TASK_LABEL.get(app.task, app.task)}"),
         ("ticks", f"{st.ticks}"),

@@ -18,7 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from jssa.human import RIGHT_ARM, HumanPose, HumanShape, body_rotation, clamp_hand, shoulder_world
-from jssa.scenario import Scenario
+from jssa.scenario import Scenario, pose_at
+
+MAX_PEOPLE = 2
+"""The most people the demo shows and guards at once."""
 
 MAX_JUMP = 1.0
 """Largest move of the body or of the hand in one client message (m); a drag moves far less."""
@@ -80,7 +83,7 @@ class HumanInput:
         self.revision = 0  # grows whenever the server itself moved the human (reset, playback)
         self._start = start
         self._set(start)
-        self._scenario: Scenario | None = None
+        self._scenario: tuple[np.ndarray, np.ndarray | None] | None = None  # (path, hand) being played
         self._scenario_t0 = 0.0
 
     # ---- helpers (call with the lock held) ---------------------------------------------------
@@ -113,7 +116,7 @@ class HumanInput:
         is playing."""
         with self._lock:
             if self._scenario is not None:
-                p = self._scenario.human_pose(t - self._scenario_t0)
+                p = pose_at(*self._scenario, t - self._scenario_t0)
                 self._x, self._y, self._yaw = p.x, p.y, p.yaw
                 if p.right_hand is not None:
                     self._hand_local = body_rotation(p.yaw).T @ (p.right_hand - self._origin())
@@ -153,12 +156,15 @@ class HumanInput:
             self._set(self._start)
             self.revision += 1
 
-    def play(self, scenario: Scenario, t0: float) -> None:
-        """Follow the scenario's path from simulated time t0 (s) until a drag takes over."""
+    def play(self, scenario: Scenario, t0: float, person: int = 0) -> None:
+        """Follow person `person`'s path of the scenario from simulated time t0 (s) until a drag
+        takes over; its start becomes this person's start."""
+        track = (scenario.path, scenario.right_hand) if person == 0 else scenario.others[person - 1]
         with self._lock:
-            self._scenario = scenario
+            self._scenario = track
             self._scenario_t0 = t0
-            self._set(scenario.human_pose(0.0))
+            self._start = pose_at(*track, 0.0)
+            self._set(self._start)
             self.revision += 1
 
     def ensure_hand(self) -> None:
@@ -235,3 +241,46 @@ class HumanInput:
         with self._lock:
             self.counts[reason] += 1
         return Verdict(False, True, (reason,))
+
+
+class People:
+    """Everyone the clients steer, one `HumanInput` each, person 1 first. The list is replaced,
+    never changed in place, so the control thread reads a consistent one without a lock."""
+
+    def __init__(self, inputs: list[HumanInput]):
+        if not inputs:
+            raise ValueError("at least one person")
+        self._inputs = list(inputs)
+
+    def __len__(self) -> int:
+        return len(self._inputs)
+
+    def __getitem__(self, i: int) -> HumanInput:
+        return self._inputs[i]
+
+    def __iter__(self):
+        return iter(list(self._inputs))
+
+    def poses_at(self, t: float, n: int) -> list[HumanPose]:
+        """The first n people's poses for the tick at simulated time t (s) (the control thread)."""
+        return [h.pose_at(t) for h in self._inputs[:n]]
+
+    def poses(self) -> list[HumanPose]:
+        return [h.pose() for h in self._inputs]
+
+    def add(self, human: HumanInput) -> None:
+        self._inputs = self._inputs + [human]
+
+    def truncate(self, n: int) -> None:
+        """Keep the first n people (n >= 1)."""
+        self._inputs = self._inputs[:max(1, n)]
+
+    def refused(self) -> int:
+        return sum(h.refused() for h in self._inputs)
+
+    def count_summary(self) -> str:
+        """Refused or clamped input by reason: person 1's, then the others' (named)."""
+        parts = [self._inputs[0].count_summary()]
+        parts += [f"person {i + 1}: {h.count_summary()}" for i, h in enumerate(self._inputs[1:], 1)
+                  if h.refused()]
+        return "; ".join(parts)

@@ -2,9 +2,11 @@
 
     jssa-demo [--host 127.0.0.1] [--port 8080] [--rerun-port 9090] [--rerun-grpc-port 9876]
               [--no-rerun] [--scenario FILE] [--record] [--recordings DIR] [--algo jssa|ssa|ssm|cbf|none]
+              [--robot PATH.urdf [--capsules FILE] [--limits FILE]]
 
 Open the printed address, drag the human toward the robot and watch the arm keep its distance;
-the rerun web viewer plots the distance, velocity, critical links and activity live.
+the rerun web viewer plots the distance, velocity, critical links and activity live. `--robot`
+runs another serial arm, loaded as `jssa run --robot` loads it.
 Ctrl-C or SIGTERM stops it within a second: the arm is brought to rest, an open recording is
 flushed and closed.
 """
@@ -12,9 +14,13 @@ flushed and closed.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
+import tempfile
 import threading
+import tomllib
+from contextlib import contextmanager
 from pathlib import Path
 
 from jssa.scenario import ALGORITHMS
@@ -39,7 +45,62 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--recordings", metavar="DIR", default="recordings",
                    help="where recordings go (default ./recordings)")
     p.add_argument("--algo", choices=ALGORITHMS, default="jssa", help="safety filter at start (default jssa)")
+    p.add_argument("--robot", metavar="PATH.urdf", default=None,
+                   help="another serial arm (default: the FANUC), as in `jssa run --robot`")
+    p.add_argument("--capsules", metavar="FILE", default=None,
+                   help="its collision capsules (TOML [[capsules]]); default: fitted to its collision geometry")
+    p.add_argument("--limits", metavar="FILE", default=None,
+                   help="its acceleration and jerk limits (TOML, deg); default: 2 v_max / s and 10 v_max / s^2")
     return p
+
+
+@contextmanager
+def _native_stderr():
+    """Collect what native code writes straight to file descriptor 2 meanwhile (urdfdom reports a
+    malformed URDF there); yields a list that holds the text afterwards."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    text: list[str] = []
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield text
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            text.append(tmp.read().decode(errors="replace"))
+
+
+def check_robot(args) -> None:
+    """Load the arm of --robot once before anything serves: ValueError with one line naming the
+    file and the problem (the library's message, with the URDF parser's own reason)."""
+    if args.robot is None:
+        if args.capsules or args.limits:
+            raise ValueError("--capsules and --limits belong to --robot PATH.urdf")
+        return
+    for flag, value in (("--robot", args.robot), ("--capsules", args.capsules), ("--limits", args.limits)):
+        if value is not None and not Path(value).is_file():
+            raise ValueError(f"{flag} {value}: no such file")
+    for flag, value in (("--capsules", args.capsules), ("--limits", args.limits)):
+        if value is not None:  # (the library's message would name the URDF for these)
+            try:
+                with open(value, "rb") as f:
+                    tomllib.load(f)
+            except tomllib.TOMLDecodeError as e:
+                raise ValueError(f"{flag} {value}: not a TOML file: {e}") from None
+    from jssa.scenario import ScenarioError
+
+    from .world import RobotSpec
+
+    with _native_stderr() as native:
+        try:
+            RobotSpec(args.robot, args.capsules, args.limits).load()
+            return
+        except ScenarioError as e:
+            error = str(e)
+    reasons = [line.split("Error:", 1)[1].strip() for line in native[0].splitlines() if "Error:" in line]
+    raise ValueError(error + (f" ({'; '.join(reasons)})" if reasons else ""))
 
 
 def _port(value: int, name: str) -> None:
@@ -64,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
             _port(value, name)
         if not args.no_rerun and len({args.port, args.rerun_port, args.rerun_grpc_port}) < 3:
             raise ValueError("--port, --rerun-port and --rerun-grpc-port must be three different ports")
+        check_robot(args)
     except ValueError as e:
         print(f"jssa-demo: error: {e}", file=sys.stderr)
         return EXIT_USAGE
@@ -74,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
 
     config = DemoConfig(host=args.host, port=args.port, rerun_port=args.rerun_port,
                         rerun_grpc_port=args.rerun_grpc_port, rerun=not args.no_rerun, scenario=args.scenario,
-                        record=args.record, recordings_dir=Path(args.recordings), algorithm=args.algo)
+                        record=args.record, recordings_dir=Path(args.recordings), algorithm=args.algo,
+                        robot=args.robot, capsules=args.capsules, limits=args.limits)
     stop = threading.Event()
 
     def on_signal(signum, frame):  # noqa: ARG001
@@ -112,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         if result is not None:
             print(f"jssa-demo: recording saved: {result.rrd} ({result.ticks} ticks, {result.duration_s:.1f} s)\n"
                   f"jssa-demo:   open it with:  rerun {result.rrd}\n"
-                  f"jssa-demo:   replay the human motion headless:  jssa run {result.toml}", flush=True)
+                  f"jssa-demo:   replay the human motion headless:  {app.replay_command(result.toml)}", flush=True)
         st = app.loop.stats() if hasattr(app, "loop") else None
         if st is not None:
             print(f"jssa-demo: {st.ticks} ticks, {st.overruns} overruns, {st.missed} missed deadlines", flush=True)

@@ -95,6 +95,9 @@ class DemoClient:
                 self.values[m["uuid"]] = m["value"]
         elif t == "SetPositionMessage":
             self.positions[m["name"]] = tuple(m["position"])
+        elif t == "RemoveSceneNodeMessage":
+            self.scene_nodes.pop(m["name"], None)
+            self.positions.pop(m["name"], None)
         elif "name" in m and "props" in m:
             self.scene_nodes[m["name"]] = m
 
@@ -121,9 +124,16 @@ class DemoClient:
         m = re.search(pattern, self.status().get(row, ""))
         return float(m.group(1)) if m else math.nan
 
-    def human_xy(self) -> tuple[float, float, float]:
-        m = re.search(r"x (-?[\d.]+) m, y (-?[\d.]+) m, heading (-?[\d.]+) deg", self.status().get("human", ""))
+    def human_xy(self, person: int = 1) -> tuple[float, float, float]:
+        """Person `person`'s (x m, y m, heading deg) as the status panel shows it (nan: no such row)."""
+        row = "human" if person == 1 else f"human {person}"
+        m = re.search(r"x (-?[\d.]+) m, y (-?[\d.]+) m, heading (-?[\d.]+) deg", self.status().get(row, ""))
         return (float(m.group(1)), float(m.group(2)), float(m.group(3))) if m else (math.nan,) * 3
+
+    def critical_agent(self) -> int | None:
+        """The agent id of the critical pair in the status panel."""
+        m = re.search(r"\(agent (\d+)\)", self.status().get("critical pair", ""))
+        return int(m.group(1)) if m else None
 
     def markdown_containing(self, text: str) -> list[str]:
         return [v for v in self.markdown.values() if text in v]

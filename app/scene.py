@@ -1,6 +1,7 @@
-"""The viser scene: floor, pedestal, the FANUC arm (the project's meshes from `jssa.meshes`, or
-its collision capsules when those are not available), the tool, the work table of the scenario,
-the human avatar with its two drag gizmos, and the critical pair.
+"""The viser scene: floor, pedestal, the arm (the FANUC: the project's meshes from `jssa.meshes`;
+an arm from --robot: the visual, else the collision geometry of its URDF; either: its collision
+capsules when no mesh is available), the tool, the work table of the scenario, one avatar per
+person with its two drag gizmos, and the critical pair.
 
 `SceneView.update` pushes the state of the latest tick; the `ScenePusher` thread calls it at
 SCENE_HZ, far below the control rate, so a slow browser never delays control. Every link is
@@ -18,8 +19,9 @@ from typing import Callable
 import numpy as np
 import trimesh
 
-from jssa.geometry import OBSTACLE_ID_OFFSET
+from jssa.geometry import OBSTACLE_ID_OFFSET, human_agent_id
 from jssa.human import HUMAN_CAPSULE_NAMES, RIGHT_ARM, HumanPose, HumanShape, human_capsules
+from jssa.meshes import LinkVisual
 from jssa.robot import RobotModel
 
 from .inputs import yaw_quaternion
@@ -42,6 +44,8 @@ SHIRT = (70, 110, 190)
 TROUSERS = (55, 60, 80)
 HUMAN_COLORS = {"head": SKIN, "core_body": SHIRT, "right_arm": SKIN, "left_arm": SKIN,
                 "right_leg": TROUSERS, "left_leg": TROUSERS}
+SHIRTS = [SHIRT, (60, 150, 90), (150, 80, 160)]  # person 1, 2, 3
+URDF_GEOMETRY_COLOR = (200, 200, 205)           # an arm's collision geometry shown as its body
 CAPSULE_COLOR = (120, 150, 200)
 TABLE_COLOR = (150, 120, 90)
 PEDESTAL_COLOR = (90, 90, 95)
@@ -59,36 +63,150 @@ def capsule_mesh(radius: float, length: float) -> trimesh.Trimesh:
     return trimesh.creation.capsule(height=length, radius=radius, count=[16, 16])
 
 
+def _geometry_mesh(obj) -> trimesh.Trimesh | None:
+    """A trimesh of one pinocchio GeometryObject in its own frame: a primitive, or its mesh file
+    read by trimesh (scaled as the URDF says); None when neither works."""
+    import coal
+
+    g = obj.geometry
+    if isinstance(g, coal.Box):
+        return trimesh.creation.box(extents=2.0 * np.asarray(g.halfSide))
+    if isinstance(g, coal.Cylinder):
+        return trimesh.creation.cylinder(radius=g.radius, height=2.0 * g.halfLength, sections=24)
+    if isinstance(g, coal.Capsule):
+        return trimesh.creation.capsule(height=2.0 * g.halfLength, radius=g.radius, count=[16, 16])
+    if isinstance(g, coal.Sphere):
+        return trimesh.creation.icosphere(subdivisions=2, radius=g.radius)
+    if obj.meshPath:
+        try:
+            mesh = trimesh.load(obj.meshPath, force="mesh")
+        except Exception:  # noqa: BLE001 - an unreadable mesh is left out
+            return None
+        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+            return None
+        mesh.apply_scale(np.asarray(obj.meshScale, dtype=float))
+        return mesh
+    return None
+
+
+def urdf_visuals(robot: RobotModel) -> list[LinkVisual]:
+    """The meshes of an arm from its URDF, each in the frame of its link: the visual geometry
+    (in its material colour), else the collision geometry; [] when neither gives a mesh."""
+    import pinocchio as pin
+
+    model, urdf = robot.model, robot.urdf_path
+    for kind in (pin.VISUAL, pin.COLLISION):
+        try:
+            geom = pin.buildGeomFromUrdf(model, str(urdf), kind, package_dirs=[str(urdf.parent)])
+        except Exception:  # noqa: BLE001 - e.g. a mesh file pinocchio cannot find
+            continue
+        out = []
+        for obj in geom.geometryObjects:
+            frame = model.frames[obj.parentFrame]
+            mesh = _geometry_mesh(obj)
+            if mesh is None or frame.parentJoint != obj.parentJoint:
+                continue
+            # both placements are in the frame of the same joint: the mesh into the link frame
+            mesh.apply_transform((frame.placement.inverse() * obj.placement).homogeneous)
+            color = (tuple(int(round(255 * float(c))) for c in obj.meshColor[:3]) if kind == pin.VISUAL
+                     else URDF_GEOMETRY_COLOR)
+            out.append(LinkVisual(frame.name, mesh, color))
+        if out:
+            return out
+    return []
+
+
+def base_frame(robot: RobotModel) -> int:
+    """The frame the first moving joint hangs from (the arm's base, on top of the pedestal)."""
+    model = robot.model
+    return model.frames[model.getFrameId(model.names[1])].parentFrame
+
+
 def _mesh(scene, name: str, mesh: trimesh.Trimesh, color, **kw):
     return scene.add_mesh_simple(name, np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.uint32),
                                  color=tuple(int(c) for c in color), **kw)
 
 
-class SceneView:
-    """Builds the scene once and updates it from ticks (call `update` from one thread only)."""
+class Avatar:
+    """One person in the scene: the six capsules in a body frame on the floor, a label, the body
+    gizmo at the feet and the hand gizmo. Person 1 (index 0) has the names /human, /gizmo/body and
+    /gizmo/hand; person n > 1 has /human<n>, /gizmo/body<n> and /gizmo/hand<n>."""
 
-    def __init__(self, server, robot: RobotModel, shape: HumanShape, show_capsules: bool = False):
+    def __init__(self, scene, shape: HumanShape, index: int):
+        self.scene = scene
+        self.shape = shape
+        self.index = index
+        suffix = "" if index == 0 else str(index + 1)
+        self.prefix = f"/human{suffix}"
+        self.body_name, self.hand_name = f"/gizmo/body{suffix}", f"/gizmo/hand{suffix}"
+        self.shirt = SHIRTS[index % len(SHIRTS)]
+        self.last_body: tuple | None = None
+        self.last_arm: tuple | None = None
+        self.arm_length = -1.0
+        self.hand_gizmo_at: np.ndarray | None = None
+        self.revision = -1
+        self.frame = scene.add_frame(self.prefix, show_axes=False)
+        self.nodes = {}
+        for i, name in enumerate(HUMAN_CAPSULE_NAMES):
+            a, b = shape.segments[i]
+            q, centre = segment_pose(a, b)
+            length = float(np.linalg.norm(b - a))
+            self.nodes[i] = _mesh(scene, f"{self.prefix}/{name}", capsule_mesh(shape.radii[i], length),
+                                  self.base_color(i), wxyz=q, position=centre)
+            if i == RIGHT_ARM:
+                self.arm_length = length
+        top = float(np.max(shape.segments[..., 2]) + shape.radii[0] + 0.12)
+        self.label = scene.add_label(f"{self.prefix}/label", f"person {index + 1}", position=(0.0, 0.0, top), anchor="bottom-center",
+                                     visible=index > 0)
+        self.body_gizmo = scene.add_transform_controls(
+            self.body_name, scale=0.8, active_axes=(True, True, False), depth_test=False, line_width=3.0)
+        self.hand_gizmo = scene.add_transform_controls(
+            self.hand_name, scale=0.22, disable_rotations=True, depth_test=False, line_width=2.5)
+
+    def base_color(self, i: int) -> tuple[int, int, int]:
+        name = HUMAN_CAPSULE_NAMES[i]
+        return self.shirt if name == "core_body" else HUMAN_COLORS.get(name, self.shirt)
+
+    def remove(self) -> None:
+        for node in [*self.nodes.values(), self.label, self.frame, self.body_gizmo, self.hand_gizmo]:
+            node.remove()
+
+
+class SceneView:
+    """Builds the scene once and updates it from ticks (call `update` from one thread only;
+    `add_avatar` / `remove_avatar` from any)."""
+
+    def __init__(self, server, robot: RobotModel, shape: HumanShape, show_capsules: bool = False,
+                 own_meshes: bool = True):
+        """`own_meshes`: the FANUC's meshes from jssa.meshes; otherwise the URDF's geometry."""
         self.server = server
         self.scene = server.scene
         self.robot = robot
         self.shape = shape
         self.poser = RobotPoser(robot)
         self.show_capsules = show_capsules
-        self.meshes_available = _meshes is not None
+        self.own_meshes = own_meshes and _meshes is not None
+        self.meshes_available = False
         self._lock = threading.RLock()
         self._last_q: np.ndarray | None = None
-        self._last_body = None
-        self._last_arm: tuple | None = None
-        self._arm_length = -1.0
         self._highlight: tuple | None = None
         self._pair_key = None
         self._obstacle_nodes: list = []
-        self._hand_gizmo_at: np.ndarray | None = None
-        self._revision = -1
-        self.dragging: set[tuple[int | None, str]] = set()
+        self.avatars: list[Avatar] = []
+        self.dragging: set[tuple[int | None, int, str]] = set()  # (client, person index, "body" | "hand")
         self._build()
 
     # ---- building ----------------------------------------------------------------------------
+    def _visuals(self) -> list[LinkVisual]:
+        try:
+            if self.own_meshes:
+                return list(_meshes.robot_visuals(self.robot)) + [_meshes.tool_visual()]
+            return urdf_visuals(self.robot)
+        except Exception as e:  # noqa: BLE001 - a broken mesh must not stop the demo
+            print(f"jssa-demo: robot meshes unavailable ({type(e).__name__}: {e}); showing capsules",
+                  file=sys.stderr)
+            return []
+
     def _build(self) -> None:
         sc = self.scene
         sc.set_up_direction("+z")
@@ -96,26 +214,19 @@ class SceneView:
         self.server.initial_camera.look_at = CAMERA_LOOK_AT
         sc.add_grid("/floor", width=8.0, height=8.0, cell_size=0.5, section_size=1.0, plane="xy")
         self.poser.update(self.robot.home)
-        base_id = self.poser.frame_id("base_link")
-        height = float(self.poser.frame(base_id).translation[2])
-        if _meshes is not None and hasattr(_meshes, "pedestal_mesh"):
-            pedestal = _meshes.pedestal_mesh(height)
-        else:
-            pedestal = trimesh.creation.box(extents=(0.32, 0.32, height))
-            pedestal.apply_translation((0.0, 0.0, height / 2))
-        _mesh(sc, "/pedestal", pedestal, PEDESTAL_COLOR)
+        base = self.poser.frame(base_frame(self.robot)).translation
+        height = float(base[2])
+        if height > 0.02:
+            if self.own_meshes and hasattr(_meshes, "pedestal_mesh"):
+                pedestal = _meshes.pedestal_mesh(height)
+            else:
+                pedestal = trimesh.creation.box(extents=(0.32, 0.32, height))
+                pedestal.apply_translation((float(base[0]), float(base[1]), height / 2))
+            _mesh(sc, "/pedestal", pedestal, PEDESTAL_COLOR)
 
         # the arm: one frame node per link, posed each push; visuals and capsules hang from them
-        visuals = []
-        if _meshes is not None:
-            try:
-                visuals = list(_meshes.robot_visuals(self.robot))
-                visuals.append(_meshes.tool_visual())
-            except Exception as e:  # noqa: BLE001 - a broken mesh module must not stop the demo
-                print(f"jssa-demo: robot meshes unavailable ({type(e).__name__}: {e}); showing capsules",
-                      file=sys.stderr)
-                visuals = []
-                self.meshes_available = False
+        visuals = self._visuals()
+        self.meshes_available = bool(visuals)
         frames = [v.frame for v in visuals] + [c.link for c in self.robot.capsules]
         self.frame_names = list(dict.fromkeys(frames))
         self.frame_ids = [self.poser.frame_id(f) for f in self.frame_names]
@@ -130,27 +241,42 @@ class SceneView:
                          visible=self.show_capsules or not self.meshes_available)
             self.capsule_nodes[c.id] = node
 
-        # the human: a body frame on the floor, capsules in it; the right arm follows the hand
-        self.human_frame = sc.add_frame("/human", show_axes=False)
-        self.human_nodes = {}
-        for i, name in enumerate(HUMAN_CAPSULE_NAMES):
-            a, b = self.shape.segments[i]
-            q, centre = segment_pose(a, b)
-            length = float(np.linalg.norm(b - a))
-            self.human_nodes[i] = _mesh(sc, f"/human/{name}", capsule_mesh(self.shape.radii[i], length),
-                                        HUMAN_COLORS.get(name, SHIRT), wxyz=q, position=centre)
-            if i == RIGHT_ARM:
-                self._arm_length = length
-        self.body_gizmo = sc.add_transform_controls(
-            "/gizmo/body", scale=0.8, active_axes=(True, True, False), depth_test=False, line_width=3.0)
-        self.hand_gizmo = sc.add_transform_controls(
-            "/gizmo/hand", scale=0.22, disable_rotations=True, depth_test=False, line_width=2.5)
+        self.add_avatar()
 
         # the critical pair M-H
         self.pair_line = sc.add_line_segments("/pair/line", np.zeros((1, 2, 3), np.float32),
                                               np.array(PAIR_IDLE, np.uint8), thickness=0.012)
         self.pair_robot = sc.add_icosphere("/pair/robot_point", radius=0.025, color=PAIR_IDLE)
         self.pair_human = sc.add_icosphere("/pair/human_point", radius=0.025, color=PAIR_IDLE)
+
+    # ---- people ------------------------------------------------------------------------------
+    @property
+    def body_gizmo(self):
+        return self.avatars[0].body_gizmo
+
+    @property
+    def hand_gizmo(self):
+        return self.avatars[0].hand_gizmo
+
+    def add_avatar(self) -> Avatar:
+        """One more person in the scene (drawn from the next update on)."""
+        with self._lock:
+            avatar = Avatar(self.scene, self.shape, len(self.avatars))
+            self.avatars.append(avatar)
+            self.avatars[0].label.visible = len(self.avatars) > 1
+            self._highlight = None
+            return avatar
+
+    def remove_avatar(self) -> None:
+        """The last person leaves the scene (never the first)."""
+        with self._lock:
+            if len(self.avatars) < 2:
+                return
+            avatar = self.avatars.pop()
+            avatar.remove()
+            self.dragging = {k for k in self.dragging if k[1] != avatar.index}
+            self.avatars[0].label.visible = len(self.avatars) > 1
+            self._highlight = None
 
     def set_obstacles(self, obstacles) -> None:
         with self._lock:
@@ -186,33 +312,42 @@ class SceneView:
         if np.shape(impl.wxyz) != (4,):
             impl.wxyz = np.array([1.0, 0.0, 0.0, 0.0])
 
-    def place_body_gizmo(self, pose: HumanPose) -> None:
+    def place_body_gizmo(self, pose: HumanPose, person: int = 0) -> None:
         with self._lock:
-            self._repair(self.body_gizmo)
-            self.body_gizmo.position = (float(pose.x), float(pose.y), 0.0)
-            self.body_gizmo.wxyz = yaw_quaternion(pose.yaw)
+            if person >= len(self.avatars):
+                return
+            g = self.avatars[person].body_gizmo
+            self._repair(g)
+            g.position = (float(pose.x), float(pose.y), 0.0)
+            g.wxyz = yaw_quaternion(pose.yaw)
 
-    def place_hand_gizmo(self, hand: np.ndarray) -> None:
+    def place_hand_gizmo(self, hand: np.ndarray, person: int = 0) -> None:
         with self._lock:
-            self._repair(self.hand_gizmo)
-            self.hand_gizmo.position = tuple(float(v) for v in hand)
-            self._hand_gizmo_at = np.array(hand, dtype=float)
+            if person >= len(self.avatars):
+                return
+            avatar = self.avatars[person]
+            self._repair(avatar.hand_gizmo)
+            avatar.hand_gizmo.position = tuple(float(v) for v in hand)
+            avatar.hand_gizmo_at = np.array(hand, dtype=float)
 
-    def update(self, rec, pose: HumanPose, hand: np.ndarray, revision: int) -> None:
-        """Push one state: the arm of tick record `rec` (or nothing yet), the human `pose`, the
-        hand gizmo at `hand`; the body gizmo moves too when the server moved the human
-        (`revision` changed: reset, playback)."""
+    def update(self, rec, people: list[tuple[HumanPose, np.ndarray, int]]) -> None:
+        """Push one state: the arm of tick record `rec` (or nothing yet) and, per avatar, the
+        person's (pose, hand gizmo position, revision); a body gizmo moves too when the server
+        moved that person (`revision` changed: reset, playback)."""
         with self._lock, self.server.atomic():
             if rec is not None:
                 self._robot(rec.tick.q)
-            self._human(pose)
-            body_dragged = any(n == "body" for _, n in self.dragging)
-            hand_dragged = any(n == "hand" for _, n in self.dragging)
-            if revision != self._revision and not body_dragged:
-                self._revision = revision
-                self.place_body_gizmo(pose)
-            if not hand_dragged and (self._hand_gizmo_at is None or np.max(np.abs(self._hand_gizmo_at - hand)) > 1e-4):
-                self.place_hand_gizmo(hand)
+            dragging = list(self.dragging)
+            for avatar, (pose, hand, revision) in zip(self.avatars, people):
+                self._human(avatar, pose)
+                body_dragged = any(p == avatar.index and n == "body" for _, p, n in dragging)
+                hand_dragged = any(p == avatar.index and n == "hand" for _, p, n in dragging)
+                if revision != avatar.revision and not body_dragged:
+                    avatar.revision = revision
+                    self.place_body_gizmo(pose, avatar.index)
+                at = avatar.hand_gizmo_at
+                if not hand_dragged and (at is None or np.max(np.abs(at - hand)) > 1e-4):
+                    self.place_hand_gizmo(hand, avatar.index)
             if rec is not None:
                 self._pair(rec)
 
@@ -227,31 +362,31 @@ class SceneView:
             node.position = M.translation
             node.wxyz = wxyz(M.rotation)
 
-    def _human(self, pose: HumanPose) -> None:
+    def _human(self, avatar: Avatar, pose: HumanPose) -> None:
         body = (pose.x, pose.y, pose.yaw)
-        if body != self._last_body:
-            self._last_body = body
-            self.human_frame.position = (float(pose.x), float(pose.y), 0.0)
-            self.human_frame.wxyz = yaw_quaternion(pose.yaw)
+        if body != avatar.last_body:
+            avatar.last_body = body
+            avatar.frame.position = (float(pose.x), float(pose.y), 0.0)
+            avatar.frame.wxyz = yaw_quaternion(pose.yaw)
         # the right arm, in the body frame
         seg = human_capsules(pose, self.shape)[RIGHT_ARM]
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
         R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         local = (seg - np.array([pose.x, pose.y, 0.0])) @ R
         key = tuple(np.round(local.ravel(), 4))
-        if key == self._last_arm:
+        if key == avatar.last_arm:
             return
-        self._last_arm = key
+        avatar.last_arm = key
         length = float(np.linalg.norm(local[1] - local[0]))
         q, centre = segment_pose(local[0], local[1])
-        if abs(length - self._arm_length) > 0.005:  # rebuild the stretched capsule
-            self._arm_length = length
-            color = self.human_nodes[RIGHT_ARM].color
-            self.human_nodes[RIGHT_ARM] = _mesh(self.scene, f"/human/{HUMAN_CAPSULE_NAMES[RIGHT_ARM]}",
-                                                capsule_mesh(self.shape.radii[RIGHT_ARM], length), color,
-                                                wxyz=q, position=centre)
+        if abs(length - avatar.arm_length) > 0.005:  # rebuild the stretched capsule
+            avatar.arm_length = length
+            color = avatar.nodes[RIGHT_ARM].color
+            avatar.nodes[RIGHT_ARM] = _mesh(self.scene, f"{avatar.prefix}/{HUMAN_CAPSULE_NAMES[RIGHT_ARM]}",
+                                            capsule_mesh(self.shape.radii[RIGHT_ARM], length), color,
+                                            wxyz=q, position=centre)
         else:
-            node = self.human_nodes[RIGHT_ARM]
+            node = avatar.nodes[RIGHT_ARM]
             node.position = centre
             node.wxyz = q
 
@@ -271,10 +406,10 @@ class SceneView:
             self.pair_human.color = color
         highlight = (int(p.robot_link), int(p.agent_id), active, self.show_capsules)
         if highlight != self._highlight:
-            self._apply_highlight(self._highlight, highlight)
+            self._apply_highlight(highlight)
             self._highlight = highlight
 
-    def _apply_highlight(self, old, new) -> None:
+    def _apply_highlight(self, new) -> None:
         link, agent, active, show = new
         color = ACTIVE if active else CRITICAL
         for cid, node in self.capsule_nodes.items():
@@ -282,8 +417,9 @@ class SceneView:
             node.color = color if critical else CAPSULE_COLOR
             node.opacity = 0.6 if critical else 0.35
             node.visible = show or critical or not self.meshes_available
-        for i, node in self.human_nodes.items():
-            node.color = color if i + 1 == agent else HUMAN_COLORS.get(HUMAN_CAPSULE_NAMES[i], SHIRT)
+        for avatar in self.avatars:
+            for i, node in avatar.nodes.items():
+                node.color = color if human_agent_id(avatar.index, i) == agent else avatar.base_color(i)
         for k, node in enumerate(self._obstacle_nodes):
             node.color = color if OBSTACLE_ID_OFFSET + k == agent else TABLE_COLOR
 
@@ -316,8 +452,8 @@ class ScenePusher:
         last_error = 0.0
         while not self._stop.is_set():
             try:
-                rec, pose, hand, revision = self.state()
-                self.view.update(rec, pose, hand, revision)
+                rec, people = self.state()
+                self.view.update(rec, people)
                 if self.every_fifth is not None and k % 5 == 0:
                     self.every_fifth()
                 self.pushes += 1

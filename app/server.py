@@ -1,18 +1,20 @@
 """The demo server: a thin shell of threads around the `jssa` library.
 
-    GUI / gizmo callbacks (viser event loop) --> HumanInput snapshot, commands
-    control thread (app.control, 125 Hz) ------> Controller.step(HumanPose) -> TickRecord
+    GUI / gizmo callbacks (viser event loop) --> People (a HumanInput snapshot per person), commands
+    control thread (app.control, 125 Hz) ------> Controller.step([HumanPose, ...]) -> TickRecord
         latest TickRecord --> scene thread (app.scene, 30 Hz) --> browsers
         queue ------------> rerun publisher thread (app.streaming) --> live viewer, .rrd
 
-The server adds no algorithm: all control is `jssa.controller.Controller`.
+The server adds no algorithm: all control is `jssa.controller.Controller`. The arm is the FANUC
+or any serial arm from a URDF (`RobotSpec`, loaded by the library as `jssa run --robot` does); a
+controller is built for the number of people in the cell, and adding or removing a person hands
+the arm over to a controller for the new number (`ControlLoop.swap_at_rest`).
 """
 
 from __future__ import annotations
 
 import asyncio
 import dataclasses
-import functools
 import ipaddress
 import socket
 from dataclasses import dataclass, field
@@ -21,18 +23,25 @@ from pathlib import Path
 import numpy as np
 import viser
 
+from jssa.controller import Controller
 from jssa.human import HumanShape
 from jssa.robot import RobotModel
 from jssa.safety import IndexParams, InvalidParameter
-from jssa.scenario import ScenarioError, load_scenario
+from jssa.scenario import Scenario, ScenarioError
 
 from .control import ControlLoop
 from .gui import DemoGui
-from .inputs import HumanInput
-from .scene import ScenePusher, SceneView
+from .inputs import MAX_PEOPLE, HumanInput, People
+from .scene import Avatar, ScenePusher, SceneView
 from .streaming import LiveStream, PortTaken, Publisher, RecordingInfo, check_port_free, display_host
-from .world import (ALGORITHMS, D_MIN_LIMIT, TASKS, PickPlace, World, build_controller,
-                    default_scenario, give_task, safety_params)
+from .world import (ALGORITHMS, D_MIN_LIMIT, TASKS, PickPlace, RobotSpec, World, build_controller,
+                    default_scenario, give_task, load_cell, newcomer_spot, safety_params, with_people)
+
+SWAP_TIMEOUT = 10.0
+"""Longest a GUI action waits for the arm to be handed to another controller (s); the control
+loop itself gives up after SWAP_LIMIT_TICKS of simulated time."""
+
+FANUC_LABEL = "FANUC LR Mate 200iD/7L"
 
 
 @dataclass
@@ -46,6 +55,9 @@ class DemoConfig:
     record: bool = False
     recordings_dir: Path = field(default_factory=lambda: Path("recordings"))
     algorithm: str = "jssa"
+    robot: str | None = None          # another arm: its URDF (default: the FANUC)
+    capsules: str | None = None       # its capsules (TOML [[capsules]]); default: fitted
+    limits: str | None = None         # its acceleration and jerk limits (TOML, deg)
 
 
 def is_loopback(host: str) -> bool:
@@ -76,18 +88,24 @@ class DemoApp:
         cfg = self.config
         if cfg.algorithm not in ALGORITHMS:
             raise InvalidParameter(f"unknown algorithm {cfg.algorithm!r} (choose one of {', '.join(ALGORITHMS)})")
-        scenario = load_scenario(cfg.scenario) if cfg.scenario else default_scenario()
+        self.robot_spec = RobotSpec(cfg.robot, cfg.capsules, cfg.limits)
+        self.robot = self.robot_spec.load()  # for display and rerun; each controller has its own
+        scenario = load_cell(cfg.scenario, self.robot_spec, self.robot) if cfg.scenario else default_scenario()
+        self._check_people(scenario)
         algo_override, params = safety_params(scenario, IndexParams())
         self.algorithm = algo_override or cfg.algorithm
         self.params = params
-        self.pick_place = PickPlace.load()
+        self.pick_place = None if self.robot_spec.custom else PickPlace.load()
+        self.task_labels = tuple(k for k, v in TASKS.items() if v != "waypoints" or self.pick_place is not None)
+        self.robot_label = (FANUC_LABEL if not self.robot_spec.custom else
+                            f"{self.robot.model.name} ({Path(cfg.robot).name}, {self.robot.nq} joints)")
 
         # every port first, so a taken one stops the demo before anything runs
         check_port_free(cfg.host, cfg.port, "viser (web page)")
         if cfg.rerun:
             check_port_free(cfg.host, cfg.rerun_grpc_port, "rerun gRPC")
             check_port_free("0.0.0.0", cfg.rerun_port, "rerun web viewer")
-        server = viser.ViserServer(host=cfg.host, port=cfg.port, label="JSSA demo: FANUC LR Mate 200iD/7L",
+        server = viser.ViserServer(host=cfg.host, port=cfg.port, label=f"JSSA demo: {self.robot_label}",
                                    verbose=False)
         if server.get_port() != cfg.port:  # viser moves on silently when the port is taken
             got = server.get_port()
@@ -104,24 +122,25 @@ class DemoApp:
         self.server = server
 
         self.shape = HumanShape()
-        self.robot = RobotModel()  # for display and rerun; each controller has its own
-        self.world = World(scenario, 0, task=scenario.task, obstacles=list(scenario.obstacles))
+        self.world = self._world(scenario, 0)
         self.task = scenario.task
         self.waypoints_deg = list(scenario.waypoints_deg) if scenario.task == "waypoints" else []
         self.segment_time = scenario.segment_time
-        self.human = HumanInput(self.shape, self.world.start_pose)
-        controller = build_controller(scenario, self.algorithm, self.params)
-        self.publisher = Publisher(self.robot, self.shape, self.world.obstacles, self.params.d_min, self.live,
+        self.people = People([HumanInput(self.shape, pose) for pose in scenario.human_poses(0.0)])
+        self._crowd_recorded = False
+        controller = self._build(scenario, self.algorithm, self.params)
+        self.publisher = Publisher(self._rerun_robot(), self.shape, self.world.obstacles, self.params.d_min, self.live,
                                    cfg.recordings_dir)
-        self.loop = ControlLoop(controller, self.human, self.publisher.put, world=0, task=self.task)
+        self.loop = ControlLoop(controller, self.people, self.publisher.put, world=0, task=self.task)
         if cfg.scenario:
-            self.human.play(scenario, 0.0)
-        self.scene_view = SceneView(server, self.robot, self.shape)
+            for p, human in enumerate(self.people):
+                human.play(scenario, 0.0, p)
+        self.scene_view = SceneView(server, self.robot, self.shape, own_meshes=not self.robot_spec.custom)
         self.scene_view.set_obstacles(self.world.obstacles)
         self.gui = DemoGui(server, self)
         self.gui.set_viewer_link(self.viewer_url)
-        self.scene_view.body_gizmo.on_update(self._on_body)
-        self.scene_view.hand_gizmo.on_update(self._on_hand)
+        self._bind(self.scene_view.avatars[0])
+        self._sync_avatars()
         self.pusher = ScenePusher(self.scene_view, self._scene_state, self.gui.refresh_status)
 
         self.publisher.start()
@@ -132,35 +151,102 @@ class DemoApp:
             path = fut.result(5.0)
             self.gui.show_recording(True, f"recording to `{path}`")
 
+    @property
+    def human(self) -> HumanInput:
+        """The first person."""
+        return self.people[0]
+
+    def _world(self, scenario: Scenario, generation: int) -> World:
+        return World(scenario, generation, task=scenario.task, obstacles=list(scenario.obstacles),
+                     home_deg=np.degrees(self.robot.home))
+
+    def _build(self, scenario: Scenario, algorithm: str, params: IndexParams) -> Controller:
+        """A controller for the scenario's cell and people, on its own model of the demo's arm."""
+        return build_controller(scenario, algorithm, params, robot=self.robot_spec.load())
+
+    def _rerun_robot(self) -> RobotModel:
+        """The arm for the rerun publisher. jssa.recording.log_static_scene styles the series of
+        j1..j6 from the jerk bounds, so an arm of fewer joints gets NaN bounds for the missing
+        ones (labels only: their series stay empty) until the library takes any joint count."""
+        robot = self.robot_spec.load()
+        missing = 6 - robot.nq
+        if missing > 0:
+            robot.limits = dataclasses.replace(robot.limits, jerk=np.concatenate([robot.limits.jerk,
+                                                                                  np.full(missing, np.nan)]))
+        return robot
+
+    @staticmethod
+    def _check_people(scenario: Scenario) -> None:
+        if scenario.people > MAX_PEOPLE:
+            raise ScenarioError(f"{scenario.source}: {scenario.people} people; the demo shows at most {MAX_PEOPLE}")
+
+    def _give(self, controller: Controller, task: str) -> None:
+        give_task(controller, task, self.pick_place)
+
     def _scene_state(self):
-        return self.loop.latest, self.human.pose(), self.human.hand_position(), self.human.revision
+        return self.loop.latest, [(h.pose(), h.hand_position(), h.revision) for h in self.people]
 
     # ---- gizmos ------------------------------------------------------------------------------
-    async def _on_body(self, event) -> None:
-        key = (event.client_id, "body")
+    def _bind(self, avatar: Avatar) -> None:
+        """Route the avatar's gizmo messages to its person's input checks."""
+        person = avatar.index
+
+        async def on_body(event) -> None:
+            await self._on_body(person, event)
+
+        async def on_hand(event) -> None:
+            await self._on_hand(person, event)
+
+        avatar.body_gizmo.on_update(on_body)
+        avatar.hand_gizmo.on_update(on_hand)
+
+    def _sync_avatars(self) -> None:
+        """One avatar per person (after a change of the people)."""
+        view = self.scene_view
+        while len(view.avatars) < len(self.people):
+            self._bind(view.add_avatar())
+        while len(view.avatars) > len(self.people):
+            view.remove_avatar()
+
+    def _person(self, person: int) -> tuple[HumanInput, Avatar] | None:
+        avatars = self.scene_view.avatars
+        if person >= len(self.people) or person >= len(avatars):
+            return None  # (a message for a person who has just left)
+        return self.people[person], avatars[person]
+
+    async def _on_body(self, person: int, event) -> None:
+        key = (event.client_id, person, "body")
         if event.phase == "start":
             self.scene_view.dragging.add(key)
             return
         if event.phase == "end":
             self.scene_view.dragging.discard(key)
-        g = self.scene_view.body_gizmo
-        verdict = self.human.move_body(g.position, g.wxyz)
+        found = self._person(person)
+        if found is None:
+            return
+        human, avatar = found
+        g = avatar.body_gizmo
+        verdict = human.move_body(g.position, g.wxyz)
         if verdict.corrected:
             # after viser's own echo of the raw pose to the other tabs (it runs right after
             # this callback), so every tab, the sender too, gets the corrected one
-            asyncio.get_running_loop().call_soon(lambda: self.scene_view.place_body_gizmo(self.human.pose()))
+            asyncio.get_running_loop().call_soon(lambda: self.scene_view.place_body_gizmo(human.pose(), person))
 
-    async def _on_hand(self, event) -> None:
-        key = (event.client_id, "hand")
+    async def _on_hand(self, person: int, event) -> None:
+        key = (event.client_id, person, "hand")
         if event.phase == "start":
             self.scene_view.dragging.add(key)
             return
         if event.phase == "end":
             self.scene_view.dragging.discard(key)
-        g = self.scene_view.hand_gizmo
-        verdict = self.human.move_hand(g.position)
+        found = self._person(person)
+        if found is None:
+            return
+        human, avatar = found
+        verdict = human.move_hand(avatar.hand_gizmo.position)
         if verdict.corrected:
-            asyncio.get_running_loop().call_soon(lambda: self.scene_view.place_hand_gizmo(self.human.hand_position()))
+            asyncio.get_running_loop().call_soon(
+                lambda: self.scene_view.place_hand_gizmo(human.hand_position(), person))
 
     # ---- GUI actions (async: awaited on viser's event loop) ----------------------------------
     async def _run(self, fn):
@@ -206,14 +292,13 @@ class DemoApp:
                       f"d_min = {params.d_min:g} m")
 
     async def set_task(self, label: str) -> tuple[bool, str]:
-        task = TASKS.get(label)
+        task = TASKS.get(label) if label in self.task_labels else None
         if task is None:
-            return False, f"refused: unknown task {label!r} (choose one of {', '.join(TASKS)})"
+            return False, f"refused: unknown task {label!r} (choose one of {', '.join(self.task_labels)})"
         if task == "handover":
             self.human.ensure_hand()
-        give = functools.partial(give_task, pick_place=self.pick_place)
         try:
-            await self._run(lambda loop: loop.set_task(task, give))
+            await self._run(lambda loop: loop.set_task(task, self._give))
         except Exception as e:  # noqa: BLE001
             return False, f"refused: task {label}: {e}"
         self.task = task
@@ -228,27 +313,81 @@ class DemoApp:
         return paused
 
     async def reset(self) -> None:
-        self.human.reset(self.world.start_pose)
-        give = functools.partial(give_task, pick_place=self.pick_place)
-        await self._run(lambda loop: (loop.reset(give), loop.set_paused(False)))
+        for p, human in enumerate(self.people):
+            human.reset(self.world.start_pose if p == 0 else None)
+        await self._run(lambda loop: (loop.reset(self._give), loop.set_paused(False)))
+
+    # ---- people (call with gui_lock held) ----------------------------------------------------
+    async def _hand_over(self, controller: Controller, on_swap=None) -> None:
+        """The arm to `controller` at its next rest (see ControlLoop.swap_at_rest)."""
+        fut = self.loop.swap_at_rest(controller, self._give, on_swap)
+        await asyncio.wait_for(asyncio.wrap_future(fut), SWAP_TIMEOUT)
+
+    async def add_person(self) -> tuple[bool, str]:
+        """One more person, standing clear of everyone and out of reach: the arm stops (bounded
+        jerk) and a controller guarding everyone takes over from rest; only then does the
+        newcomer appear and become draggable."""
+        n = len(self.people)
+        if n >= MAX_PEOPLE:
+            return False, f"refused: the demo shows at most {MAX_PEOPLE} people"
+        spot = newcomer_spot(self.people.poses())
+        try:
+            controller = await asyncio.to_thread(self._build, with_people(self.world.scenario, self.people.poses() + [spot]),
+                                                 self.algorithm, self.params)
+        except Exception as e:  # noqa: BLE001
+            return False, f"refused: {e}"
+        self.people.add(HumanInput(self.shape, spot))  # the control thread reads it once the new controller runs
+        try:
+            await self._hand_over(controller)
+        except Exception as e:  # noqa: BLE001 - the old controller goes on with the old people
+            self.people.truncate(n)
+            return False, f"refused: {e}"
+        self._sync_avatars()
+        if self.recording_active:
+            self._crowd_recorded = True
+        return True, (f"person {n + 1} added at x {spot.x:g} m, y {spot.y:g} m "
+                      f"(agents {10 * n + 1}..{10 * n + 6}): drag its gizmos")
+
+    async def remove_person(self) -> tuple[bool, str]:
+        """The last person leaves: guarded until a controller for the others has taken over the
+        arm (at rest, as for adding one)."""
+        n = len(self.people)
+        if n <= 1:
+            return False, "refused: the first person stays"
+        try:
+            controller = await asyncio.to_thread(self._build, with_people(self.world.scenario, self.people.poses()[:n - 1]),
+                                                 self.algorithm, self.params)
+            await self._hand_over(controller, lambda loop: self.people.truncate(n - 1))
+        except Exception as e:  # noqa: BLE001
+            return False, f"refused: {e}"
+        self._sync_avatars()
+        return True, f"person {n} removed"
 
     async def play(self, name: str) -> tuple[bool, str]:
-        """Rebuild the cell from a shipped scenario and let the avatar follow its path."""
+        """Rebuild the cell from a shipped scenario and let the avatars follow its paths."""
         try:
-            sc = load_scenario(name)
+            sc = load_cell(name, self.robot_spec, self.robot)
+            self._check_people(sc)
             algo_override, params = safety_params(sc, self.params)
         except (ScenarioError, InvalidParameter) as e:
             return False, f"refused: {e}"
         algorithm = algo_override or self.algorithm
-        controller = await asyncio.to_thread(build_controller, sc, algorithm, params)
-        world = World(sc, self.world.generation + 1, task=sc.task, obstacles=list(sc.obstacles))
+        controller = await asyncio.to_thread(self._build, sc, algorithm, params)
+        world = self._world(sc, self.world.generation + 1)
+        starts = sc.human_poses(0.0)
 
         def swap(loop: ControlLoop) -> None:
+            # between two ticks: the people and the controller change together
+            for pose in starts[len(self.people):]:
+                self.people.add(HumanInput(self.shape, pose))
+            self.people.truncate(len(starts))
             loop.swap(controller, world.generation, sc.task)
             loop.set_paused(False)
-            self.human.play(sc, 0.0)
+            for p, human in enumerate(self.people):
+                human.play(sc, loop.now(), p)
 
         await self._run(swap)
+        self._sync_avatars()
         self.world, self.algorithm, self.params, self.task = world, algorithm, params, sc.task
         self.waypoints_deg = list(sc.waypoints_deg) if sc.task == "waypoints" else []
         self.segment_time = sc.segment_time
@@ -273,7 +412,12 @@ class DemoApp:
             path = await asyncio.wrap_future(self.publisher.start_recording(self._recording_info()))
         except Exception as e:  # noqa: BLE001
             return False, f"could not start the recording: {e}"
+        self._crowd_recorded = len(self.people) > 1
         return True, f"recording to `{path}`"
+
+    def replay_command(self, toml: Path) -> str:
+        """How to replay a recording's .toml headless with this demo's arm."""
+        return f"jssa run {toml}{self.robot_spec.replay_options()}"
 
     async def stop_recording(self) -> tuple[bool, str]:
         try:
@@ -282,8 +426,9 @@ class DemoApp:
             return False, f"could not close the recording: {e}"
         if res is None:
             return False, "not recording"
-        return True, (f"saved `{res.rrd}` ({res.ticks} ticks, {res.duration_s:.1f} s) and `{res.toml.name}`. "
-                      f"Open: `rerun {res.rrd}`; replay: `jssa run {res.toml}`")
+        note = " (the .toml holds the first person's motion only)" if self._crowd_recorded else ""
+        return True, (f"saved `{res.rrd}` ({res.ticks} ticks, {res.duration_s:.1f} s) and `{res.toml.name}`{note}. "
+                      f"Open: `rerun {res.rrd}`; replay: `{self.replay_command(res.toml)}`")
 
     # ---- shutdown ----------------------------------------------------------------------------
     def shutdown(self):

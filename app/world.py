@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -28,16 +29,80 @@ D_MIN_LIMIT = 1.0
 DEFAULT_START = HumanPose(2.0, 0.0, math.pi)
 """Where the human stands when no scenario is given: 2 m in front of the robot, facing it."""
 
+NEWCOMER_SPOTS = [HumanPose(2.0, -1.2, math.pi), HumanPose(2.0, 1.2, math.pi), HumanPose(2.8, 0.0, math.pi),
+                  HumanPose(1.2, -2.0, 0.5 * math.pi), HumanPose(1.2, 2.0, -0.5 * math.pi)]
+"""Where an added person appears: the first of these spots that is clear of everyone, all out of
+the arm's reach."""
+
 
 def shipped_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIOS.glob("*.toml"))
 
 
 def default_scenario() -> Scenario:
-    """The empty cell: no obstacles, the arm at home, the human standing in front of it."""
+    """The empty cell: no obstacles, the arm at its home posture, the human standing in front of it."""
     p = DEFAULT_START
-    return Scenario(name="demo", duration=1.0, task="home", start_deg=np.array([0.0, 0.0, 0.0, 0.0, -90.0, 0.0]),
+    return Scenario(name="demo", duration=1.0, task="home", start_deg=None,
                     path=np.array([[0.0, p.x, p.y, p.yaw]]), source="<demo default>")
+
+
+def newcomer_spot(poses: list[HumanPose], clearance: float = 0.9) -> HumanPose:
+    """Where to put one more person: the first spot farther than `clearance` (m) from everyone."""
+    for spot in NEWCOMER_SPOTS:
+        if all(math.hypot(spot.x - p.x, spot.y - p.y) > clearance for p in poses):
+            return spot
+    return NEWCOMER_SPOTS[-1]
+
+
+def with_people(scenario: Scenario, poses: list[HumanPose]) -> Scenario:
+    """The scenario's cell with these people standing still (person 1 keeps the scenario's own
+    track): what a controller for len(poses) people is built from."""
+    others = [(np.array([[0.0, p.x, p.y, p.yaw]]), None) for p in poses[1:]]
+    return dataclasses.replace(scenario, others=others)
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """Which arm the demo runs: the FANUC, or `robot` (a URDF) with its optional `capsules` and
+    `limits` files, loaded by the library exactly as `jssa run --robot` loads them."""
+
+    robot: str | None = None
+    capsules: str | None = None
+    limits: str | None = None
+
+    @property
+    def custom(self) -> bool:
+        return self.robot is not None
+
+    def load(self) -> RobotModel:
+        """A fresh RobotModel (each controller and the display get their own). Raises
+        ScenarioError naming the file for a robot that cannot be loaded."""
+        if self.robot is None:
+            return RobotModel()
+        from jssa.cli import _robot  # the loader of `jssa run --robot` (options of the same names)
+
+        return _robot(self)
+
+    def replay_options(self) -> str:
+        """The `jssa run` options that replay a recording with this arm ('' for the FANUC)."""
+        if self.robot is None:
+            return ""
+        opts = [("--robot", self.robot), ("--capsules", self.capsules), ("--limits", self.limits)]
+        return "".join(f" {k} {Path(v)}" for k, v in opts if v is not None)
+
+
+def load_cell(name: str, spec: RobotSpec, robot: RobotModel) -> Scenario:
+    """A scenario for the demo's arm. For the FANUC, any scenario file or shipped name. For a
+    --robot arm, a file is checked against that arm's joint range (it is the arm's own scenario);
+    a shipped scenario gives its people, obstacles and task, without the FANUC's joint values
+    (start posture, waypoints): the arm starts at its home, and a waypoint task becomes home."""
+    if not spec.custom:
+        return load_scenario(name)
+    if name in shipped_scenarios():
+        sc = load_scenario(name)
+        return dataclasses.replace(sc, start_deg=None, waypoints_deg=[],
+                                   task="home" if sc.task == "waypoints" else sc.task)
+    return load_scenario(name, (np.degrees(robot.limits.lower), np.degrees(robot.limits.upper)))
 
 
 @dataclass
@@ -70,6 +135,8 @@ class World:
     generation: int
     task: str = "home"                 # the library's task name currently given to the controller
     obstacles: list = field(default_factory=list)
+    home_deg: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 0.0, -90.0, 0.0]))
+    """The arm's home posture (deg; the FANUC's by default): its start when the scenario gives none."""
 
     @property
     def start_pose(self) -> HumanPose:
@@ -78,19 +145,22 @@ class World:
     @property
     def start_deg(self) -> np.ndarray:
         sd = self.scenario.start_deg
-        return np.array([0.0, 0.0, 0.0, 0.0, -90.0, 0.0]) if sd is None else np.asarray(sd, dtype=float)
+        return np.asarray(self.home_deg if sd is None else sd, dtype=float)
 
 
 def build_controller(scenario: Scenario, algorithm: str, params: IndexParams, robot: RobotModel | None = None) -> Controller:
-    """A controller for the scenario's cell. Each controller gets its own RobotModel (its own
-    pinocchio Data), so a build in a GUI thread never touches the running controller's model."""
+    """A controller for the scenario's cell and people. Each controller gets its own RobotModel
+    (its own pinocchio Data), so a build in a GUI thread never touches the running controller's model."""
     return controller_for(scenario, robot or RobotModel(), algorithm, params,
                           host_delay=scenario.safety.get("host_delay", 0.1))
 
 
-def give_task(controller: Controller, task: str, pick_place: PickPlace) -> None:
-    """Give the controller one of the demo's tasks (library names: home, waypoints, handover)."""
+def give_task(controller: Controller, task: str, pick_place: PickPlace | None) -> None:
+    """Give the controller one of the demo's tasks (library names: home, waypoints, handover).
+    The pick-and-place loop is the FANUC's (`pick_place` None: not offered)."""
     if task == "waypoints":
+        if pick_place is None:
+            raise ValueError("pick-and-place is the FANUC's waypoint loop; this arm offers home and handover")
         controller.set_task("waypoints", pick_place.waypoints, pick_place.segment_time)
     elif task in ("home", "handover"):
         controller.set_task(task)
