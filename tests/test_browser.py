@@ -1,6 +1,7 @@
 """The demo in a real browser: Debian's Chromium driven by Playwright, rendering the page with
-software WebGL. The scene must draw, and a mouse drag of the body gizmo must move the server's
-human and change the distance the controller sees."""
+software WebGL. The scene must draw, a mouse drag of the body gizmo must move the server's
+human and change the distance the controller sees, and the "Add person" button must bring a
+second person (drawn, and guarded by the controller) and "Remove person" take them away."""
 
 from __future__ import annotations
 
@@ -16,6 +17,18 @@ from app.screenshot import (CHROMIUM, VIEWPORT, canvas_pixels, close_notificatio
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(),
                                 reason=f"Chromium not installed at {CHROMIUM} (apt-get install -y chromium)")
+
+
+def green_pixels(page) -> int:
+    """Pixels of the second person's green shirt (app.scene.SHIRTS[1], shaded) in the page left of
+    the GUI panel (a page screenshot: no wait for the canvas to be still)."""
+    from io import BytesIO
+
+    from PIL import Image
+
+    rgb = np.asarray(Image.open(BytesIO(page.screenshot())).convert("RGB"))[:, : VIEWPORT["width"] * 7 // 10]
+    r, g, b = (rgb[..., i].astype(int) for i in range(3))
+    return int(np.sum((g > 100) & (g > r + 45) & (g > b + 25) & (r < 120)))
 
 
 @pytest.fixture()
@@ -74,6 +87,25 @@ def test_page_renders_the_scene_and_a_mouse_drag_moves_the_human(demo, tmp_path)
             assert d_after < d_before - 0.2
             page.screenshot(path=str(tmp_path / "after-drag.png"))
             assert demo.human.refused() == 0  # a real browser's drag is clean input
+
+            # the People panel: "Add person" brings a second, green-shirted avatar into the page
+            # (software WebGL takes a few seconds to draw new meshes), "Remove person" takes it away
+            before_green = green_pixels(page)
+            page.get_by_role("button", name="Add person").click()
+            end = time.monotonic() + 10
+            while time.monotonic() < end and len(demo.scene_view.avatars) < 2:
+                time.sleep(0.05)
+            assert len(demo.people) == 2 and demo.loop.controller.people == 2
+            end = time.monotonic() + 40
+            while time.monotonic() < end and green_pixels(page) < before_green + 800:
+                time.sleep(0.5)
+            page.screenshot(path=str(tmp_path / "two-people.png"))
+            assert green_pixels(page) >= before_green + 800, "person 2 is not drawn"
+            page.get_by_role("button", name="Remove person").click()
+            end = time.monotonic() + 10
+            while time.monotonic() < end and len(demo.scene_view.avatars) > 1:
+                time.sleep(0.05)
+            assert len(demo.people) == 1 and demo.loop.controller.people == 1
         finally:
             browser.close()
     assert np.isfinite(d_after)

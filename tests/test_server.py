@@ -432,6 +432,164 @@ def test_play_scenario_then_drag_takes_over_and_tasks(demo):
     run(session())
 
 
+# ---- a second person ------------------------------------------------------------------------
+def test_second_person_added_guarded_named_in_the_critical_pair_and_removed(tmp_path):
+    """Add a person: their avatar and gizmos appear, bad input on them is refused as for the
+    first; walking them up to the arm (the first stays 2 m away) makes the filter act with
+    person 2 (agents 11..16) in the critical pair and every tick >= d_min; removing them goes
+    back to one person. (A server of its own: the empty cell, whatever the other tests played.)"""
+    demo = Demo(tmp_path, "--no-rerun").start()
+
+    async def session():
+        c = await client(demo)
+        await reset(c)
+        assert c.status()["people"] == "1" and "human 2" not in c.status()
+        await c.click("Add person")
+        await c.wait_for(lambda: c.status()["people"].startswith("2") and "/gizmo/body2" in c.scene_nodes, 10)
+        assert c.markdown_containing("person 2 added")
+        assert {"/human2/head", "/human2/core_body", "/gizmo/hand2"} <= set(c.scene_nodes)
+        x, y, heading = c.human_xy(2)
+        assert math.hypot(x - 2.0, y) > 0.5 and heading == 180.0  # clear of person 1, facing the arm
+
+        # bad input on person 2: refused and counted under their name, the gizmo put back
+        await c.move("/gizmo/body2", (float("nan"), y, 0.0), FACING_ROBOT)
+        await c.move("/gizmo/body2", (x - 3.0, y, 0.0), FACING_ROBOT)  # 3 m in one message
+        await c.wait_for(lambda: f"person 2: {JUMP} 1, {NOT_FINITE} 1" in c.status()["refused input"], 5)
+        assert c.human_xy(2) == (x, y, heading) and c.human_xy(1) == (2.0, 0.0, 180.0)
+        await c.wait_for(lambda: c.positions.get("/gizmo/body2") == (x, y, 0.0), 5)
+
+        await c.click("Start recording")
+        await c.wait_for(lambda: c.markdown_containing("recording to"), 5)
+        path = [(x + (0.70 - x) * t, y * (1.0 - t), 0.0) for t in np.linspace(0.0, 1.0, 50)]
+        await c.drag("/gizmo/body2", path, wxyz=FACING_ROBOT)
+        await c.wait_for(lambda: c.human_xy(2)[:2] == (0.7, 0.0), 5)
+        named = await c.wait_for(lambda: c.status()["people"] == "2, closest: person 2" and c.critical_agent(), 5)
+        await asyncio.sleep(2.0)  # person 2 stands close; the arm keeps away
+        await c.click("Stop recording")
+        saved = (await c.wait_for(lambda: c.markdown_containing("saved"), 10))[0]
+
+        await c.click("Remove person")
+        await c.wait_for(lambda: c.status()["people"] == "1" and "/gizmo/body2" not in c.scene_nodes, 10)
+        assert "human 2" not in c.status() and "/human2/head" not in c.scene_nodes
+        await c.wait_for(lambda: c.critical_agent() <= 6, 5)  # person 1 again
+        assert c.status()["loop"] == "running"
+        await c.close()
+        return named, saved
+
+    try:
+        named, saved = run(session())
+    finally:
+        demo.stop()
+    assert 11 <= named <= 16
+    assert "first person's motion only" in saved
+    rrd = Path(re.search(r"saved `([^`]+\.rrd)`", saved).group(1))
+    s = read_scalars(rrd)
+    d = s["/plots/distance"][1]
+    agents = s["/plots/critical_link/human"][1]
+    active = s["/plots/active"][1].astype(bool)
+    print(f"person 2: minimum distance {d.min():.3f} m, active {active.sum()} of {len(d)} ticks")
+    assert d.min() >= D_MIN, f"distance fell to {d.min():.3f} m < d_min"
+    assert active.any(), "the safe control never acted"
+    assert np.all((agents[active] >= 11) & (agents[active] <= 16))  # it acted for person 2
+    still = static_distance(HumanPose(0.70, 0.0, math.pi))
+    assert still < D_MIN and d[-60:].mean() > still + 0.1  # the arm moved away from person 2
+
+
+# ---- another arm ----------------------------------------------------------------------------
+def test_demo_runs_another_arm_from_its_urdf(tmp_path):
+    """`--robot` with the 3-joint test arm: the page shows its URDF geometry and tasks, the control
+    thread runs it and keeps its distance from a person walking up, and the recording replays
+    headless with the command the demo prints."""
+    from test_any_arm import URDF
+
+    urdf = tmp_path / "arm3.urdf"
+    urdf.write_text(URDF)
+    arm = RobotModel.from_urdf(urdf)
+    demo = Demo(tmp_path, "--robot", str(urdf), "--no-rerun").start()
+    try:
+        async def session():
+            c = await client(demo)
+            st = c.status()
+            assert st["robot"] == "arm3 (arm3.urdf, 3 joints)" and "task home" in st["applied"]
+            assert c.widget("task")["props"]["options"] == ["home", "handover"]  # no FANUC waypoints
+            visuals = {n for n in c.scene_nodes if "/visual_" in n}
+            assert {n.split("/")[2] for n in visuals} == {"base", "l1", "l2", "l3"}  # its collision geometry
+            assert not any("link_1" in n for n in c.scene_nodes)
+            await c.set_value("task", "pick-and-place")
+            await c.wait_for(lambda: c.markdown_containing("refused: unknown task 'pick-and-place'"), 5)
+
+            await c.click("Start recording")
+            await c.wait_for(lambda: c.markdown_containing("recording to"), 5)
+            # 1.25 m at 0.6 m/s, the walk of the library's own test of this arm (tests/test_any_arm.py)
+            await c.drag("/gizmo/body", [(x, 0.0, 0.0) for x in np.linspace(2.0, 0.75, 63)], wxyz=FACING_ROBOT)
+            await c.wait_for(lambda: c.human_xy()[0] == 0.75, 5)
+            await asyncio.sleep(2.0)
+            await c.click("Stop recording")
+            saved = (await c.wait_for(lambda: c.markdown_containing("saved"), 10))[0]
+
+            await c.set_value("task", "handover")
+            await c.wait_for(lambda: "task handover" in c.status()["applied"], 5)
+            await c.set_value("task", "home")
+            await c.wait_for(lambda: "task home" in c.status()["applied"], 5)
+            await c.set_value("shipped", "approach_retreat")  # the FANUC's scenario: its person and task
+            await c.click("Play")
+            await c.wait_for(lambda: "(playing)" in c.status()["human"], 5)
+            status = c.status()
+            await c.close()
+            return saved, status
+
+        saved, status = run(session())
+    finally:
+        demo.stop()
+    assert status["loop"] == "running" and status["robot"].startswith("arm3")
+    rrd = Path(re.search(r"saved `([^`]+\.rrd)`", saved).group(1))
+    s = read_scalars(rrd)
+    ticks, d = s["/plots/distance"]
+    assert len(ticks) > 2.0 / TAU and np.all(np.diff(ticks) == 1)
+    assert "/plots/jerk/j3" in s and "/plots/jerk/j4" not in s  # three joints
+    print(f"arm3: minimum distance {d.min():.3f} m over {len(ticks)} ticks")
+    assert s["/plots/active"][1].any() and d.min() >= D_MIN
+    jerk = np.radians(np.array([s[f"/plots/jerk/j{i}"][1] for i in (1, 2, 3)]).T)
+    assert np.all(np.abs(jerk) <= arm.limits.jerk * (1 + 1e-6))
+    # an arm that stayed home would have been hit
+    dm = DistanceModel(arm, HumanShape().radii)
+    arm.forward(arm.home)
+    still = dm.critical_pair(human_capsules(HumanPose(0.75, 0.0, math.pi), HumanShape()), np.zeros((6, 2, 3))).distance
+    assert still < D_MIN
+    # the replay command of the message, run as it stands
+    command = re.search(r"replay: `(jssa run [^`]+)`", saved).group(1)
+    assert f"--robot {urdf}" in command
+    out = tmp_path / "replay.json"
+    r = subprocess.run([PY, "-m", "jssa.cli", *command.split()[1:], "--json", str(out)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    m = json.loads(out.read_text())
+    assert m["min_distance"] >= D_MIN and abs(m["min_distance"] - d.min()) < 0.01 and m["ticks"] == len(ticks)
+
+
+def test_bad_robot_exits_2_with_one_clear_line_before_serving(tmp_path):
+    bad = tmp_path / "bad.urdf"
+    bad.write_text("<robot name='x'></robot>")
+    limits = tmp_path / "limits.toml"
+    limits.write_text("jerk = [1, 2\n")
+    from test_any_arm import URDF
+
+    urdf = tmp_path / "arm3.urdf"
+    urdf.write_text(URDF)
+    cases = [(["--robot", str(tmp_path / "missing.urdf")], rf"--robot {tmp_path / 'missing.urdf'}: no such file"),
+             (["--robot", str(bad)], rf"{bad}: cannot load the robot: .*not contain a valid URDF.*No link elements"),
+             (["--robot", str(urdf), "--limits", str(limits)], rf"--limits {limits}: not a TOML file"),
+             (["--capsules", str(limits)], r"--capsules and --limits belong to --robot")]
+    for extra, message in cases:
+        demo = Demo(tmp_path, "--no-rerun", *extra)
+        r = subprocess.run(demo.cmd, cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, r.stdout + r.stderr
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("jssa-demo: error: "), r.stderr
+        assert re.search(message, lines[0]), lines[0]
+        assert "open http" not in r.stdout  # it never served
+
+
 # ---- start and stop -------------------------------------------------------------------------
 def test_sigterm_stops_within_a_second_and_closes_the_recording(tmp_path):
     """Started from a scenario (its cell and path) and recording from the start; a drag takes
