@@ -167,21 +167,30 @@ class DistanceModel:
     def set_human(self, segments: np.ndarray) -> None:
         """Pose the human capsules from their world endpoints, shape (6 people, 2, 3) (m). Only the
         capsules that moved are touched; the placements go into the geometry objects (children
-        of the universe), which `updateGeometryPlacements` then applies with the robot's."""
-        changed = np.flatnonzero(np.any(segments != self._human_cache, axis=(1, 2)))
-        if changed.size == 0:
+        of the universe), which `updateGeometryPlacements` then applies with the robot's.
+
+        Capsule i from a to b: its axis b - a, half-length |b - a| / 2, centre (a + b) / 2 and
+        the rotation taking z to the axis, computed for all capsules in one numpy pass over the
+        array (per-capsule numpy on 3-vectors costs about 1 us a call)."""
+        n = len(segments)
+        moved = (segments != self._human_cache).reshape(n, 6).any(axis=1).tolist()
+        if not any(moved):
             return
-        for i in changed.tolist():
-            a, b = segments[i]
-            axis = b - a
-            half = 0.5 * math.sqrt(float(axis @ axis))
-            shape = self._human_shapes[i]
+        a, b = segments[:, 0], segments[:, 1]
+        axes = b - a
+        halves = (0.5 * np.sqrt(np.vecdot(axes, axes))).tolist()
+        centres = 0.5 * (a + b)
+        shapes, objects = self._human_shapes, self._human_objects
+        for i, (m, half) in enumerate(zip(moved, halves)):
+            if not m:
+                continue
+            shape = shapes[i]
             if shape.halfLength != half:  # the right arm stretches with the hand
                 shape.halfLength = half
                 shape.computeLocalAABB()
-            rot = pin.Quaternion.FromTwoVectors(_Z, axis) if half > 1e-12 else _IDENTITY_Q
-            self._human_objects[i].placement = pin.SE3(rot, 0.5 * (a + b))
-        self._human_cache[changed] = segments[changed]
+            rot = pin.Quaternion.FromTwoVectors(_Z, axes[i]) if half > 1e-12 else _IDENTITY_Q
+            objects[i].placement = pin.SE3(rot, centres[i])
+        self._human_cache[...] = segments
 
     def critical_pair(self, human_segments: np.ndarray, human_velocity: np.ndarray) -> CriticalPair:
         """The closest pair over all robot x agent pairs, for the placements of the last
