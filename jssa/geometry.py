@@ -211,23 +211,27 @@ class DistanceModel:
                 if k != self._closest and results[k].min_distance < activation]
 
     def _pair(self, k: int, human_segments: np.ndarray, human_velocity: np.ndarray) -> CriticalPair:
+        """The CriticalPair of pair k from coal's result: M and H are the witness points moved
+        along the normal by the radii, H's velocity interpolates the capsule's endpoint
+        velocities at H's place s on the axis, v_H = v_a + s (v_b - v_a)."""
         robot = self.robot
         res = self.geom_data.distanceResults[k]
         ri, agent_id, agent_r = self.pair_info[k]
         cap = robot.capsules[ri]
-        n = np.asarray(res.normal)
+        n = res.normal
         surf_r, surf_a = res.getNearestPoint1(), res.getNearestPoint2()
         M = surf_r - cap.radius * n
         H = surf_a + agent_r * n
         joint = robot.capsule_joint[ri]
         if agent_id < OBSTACLE_ID_OFFSET:
             row = human_index(agent_id, len(self.human_radii) // self.people)
-            a, b = human_segments[row]
-            ab = b - a
+            seg, vel = human_segments[row], human_velocity[row]  # (indexing rows: unpacking costs 5x)
+            a = seg[0]
+            ab = seg[1] - a
             L2 = float(ab @ ab)
             s = min(max(float((H - a) @ ab) / L2, 0.0), 1.0) if L2 > 1e-12 else 0.0
-            va, vb = human_velocity[row]
-            vH = va + s * (vb - va)
+            va = vel[0]
+            vH = va + s * (vel[1] - va)
         else:
             vH = np.zeros(3)
         return CriticalPair(
