@@ -152,13 +152,17 @@ def predicted_relative_state(
         Delta = A^C M_k + B^C (J-ddot theta-dot + 2 J-dot theta-ddot) - H_{k+1},
 
     with H_{k+1} from the constant-velocity model (4). Then delta_{k+1} = Delta + B^C J u.
+    Per axis, with j the drift:
+        dp = p_M + tau v_M + tau^2/2 a_M + tau^3/6 j - (p_H + tau v_H)
+        dv = v_M + tau a_M + tau^2/2 j - v_H
+        da = a_M + tau j
+    (in floats per axis: a numpy operation on a 3-vector costs as much as the whole row).
     """
     t2, t3 = 0.5 * tau * tau, tau * tau * tau / 6.0
-    out = np.empty(9)
-    out[0:3] = p_M + tau * v_M + t2 * a_M + t3 * drift - (p_H + tau * v_H)
-    out[3:6] = v_M + tau * a_M + t2 * drift - v_H
-    out[6:9] = a_M + tau * drift
-    return out
+    axes = list(zip(p_M.tolist(), v_M.tolist(), a_M.tolist(), drift.tolist(), p_H.tolist(), v_H.tolist()))
+    return np.array([p + tau * v + t2 * a + t3 * j - (ph + tau * vh) for p, v, a, j, ph, vh in axes]
+                    + [v + tau * a + t2 * j - vh for p, v, a, j, ph, vh in axes]
+                    + [a + tau * j for p, v, a, j, ph, vh in axes])
 
 
 def linearized_constraint(
@@ -390,19 +394,25 @@ class SafetyFilter:
         self._delta = np.empty(9)
 
     def _kinematics(self, q, dq, ddq, pair: CriticalPair):
+        """The critical point's kinematics (10) and the relative state delta = M - H at x_k (9):
+        [p_M - p_H; v_M - v_H; a_M] (the agent's acceleration is zero in the model (4))."""
         pk = self.robot.point_kinematics(q, dq, ddq, pair.joint_id, pair.point_in_joint)
-        delta = self._delta
-        delta[0:3] = pk.p - pair.agent_point
-        delta[3:6] = pk.v - pair.agent_velocity
-        delta[6:9] = pk.a
+        delta = np.array([m - h for m, h in zip(pk.p.tolist(), pair.agent_point.tolist())]
+                         + [m - h for m, h in zip(pk.v.tolist(), pair.agent_velocity.tolist())]
+                         + pk.a.tolist())
         return pk, delta
+
+    @staticmethod
+    def _relative_speeds(delta: np.ndarray) -> tuple[float, float]:
+        """(|dv|, |da|) of the relative state (telemetry), both norms in one numpy call."""
+        _, v2, a2 = np.vecdot(delta.reshape(3, 3), delta.reshape(3, 3)).tolist()
+        return math.sqrt(v2), math.sqrt(a2)
 
     def _output(self, u, active, infeasible, delta, pair, phi=None) -> FilterOutput:
         d, d_dot, d_ddot = distance_derivatives(delta, pair.radius_sum)
         if phi is None:
             phi = safety_index(d, d_dot, d_ddot, self.params)
-        return FilterOutput(u, active, infeasible, pair.distance, d_dot, d_ddot, phi,
-                            float(np.linalg.norm(delta[3:6])), float(np.linalg.norm(delta[6:9])))
+        return FilterOutput(u, active, infeasible, pair.distance, d_dot, d_ddot, phi, *self._relative_speeds(delta))
 
     def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair) -> FilterOutput:
         """`none`: the nominal control, unchanged."""
@@ -440,11 +450,10 @@ class JSSAFilter(SafetyFilter):
         lo, hi = admissible_jerk(ddq, self.robot.limits, self.tau, q, dq)
         u0 = np.minimum(np.maximum(u_nom, lo), hi)  # (np.clip costs 3x more on 6-vectors)
         if float(L @ u0) >= S:
-            return FilterOutput(u0, bool(np.any(u0 != u_nom)), False, pair.distance, d_dot, d_ddot, phi,
-                                float(np.linalg.norm(delta[3:6])), float(np.linalg.norm(delta[6:9])))
+            return FilterOutput(u0, bool((u0 != u_nom).any()), False, pair.distance, d_dot, d_ddot, phi,
+                                *self._relative_speeds(delta))
         u, infeasible = self.qp.solve(u_nom, L, S, lo, hi)
-        return FilterOutput(u, True, infeasible, pair.distance, d_dot, d_ddot, phi,
-                            float(np.linalg.norm(delta[3:6])), float(np.linalg.norm(delta[6:9])))
+        return FilterOutput(u, True, infeasible, pair.distance, d_dot, d_ddot, phi, *self._relative_speeds(delta))
 
 
 class SSAFilter(SafetyFilter):
