@@ -3,6 +3,7 @@ target, and the velocity estimate that feeds the constant-velocity prediction (p
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -49,7 +50,7 @@ class HumanPose:
 
 
 def body_rotation(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
+    c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
@@ -58,11 +59,13 @@ def shoulder_world(pose: HumanPose, shape: HumanShape) -> np.ndarray:
     return body_rotation(pose.yaw) @ shape.right_shoulder + np.array([pose.x, pose.y, 0.0])
 
 
-def clamp_hand(pose: HumanPose, shape: HumanShape, hand: np.ndarray) -> np.ndarray:
-    """The nearest hand position within reach of the right shoulder and above the floor (m)."""
-    shoulder = shoulder_world(pose, shape)
+def clamp_hand(pose: HumanPose, shape: HumanShape, hand: np.ndarray, shoulder: np.ndarray | None = None) -> np.ndarray:
+    """The nearest hand position within reach of the right shoulder and above the floor (m).
+    `shoulder`: the shoulder's world position when the caller has it (else from the pose)."""
+    if shoulder is None:
+        shoulder = shoulder_world(pose, shape)
     r = hand - shoulder
-    n = float(np.linalg.norm(r))
+    n = math.sqrt(float(r @ r))  # |r| (np.linalg.norm is the same sum, through more Python)
     if n > shape.reach:
         hand = shoulder + r * (shape.reach / n)
     hand = hand.copy()
@@ -71,7 +74,7 @@ def clamp_hand(pose: HumanPose, shape: HumanShape, hand: np.ndarray) -> np.ndarr
 
 
 def human_capsules(pose: HumanPose, shape: HumanShape, out: np.ndarray | None = None) -> np.ndarray:
-    """World endpoints of the six capsules, shape (6, 2, 3) (m).
+    """World endpoints of the six capsules, shape (6, 2, 3) (m): x_world = R(yaw) x_body + (x, y, 0).
 
     The right arm capsule ends at `pose.right_hand` when one is given (clamped within reach).
     """
@@ -79,7 +82,7 @@ def human_capsules(pose: HumanPose, shape: HumanShape, out: np.ndarray | None = 
     origin = np.array([pose.x, pose.y, 0.0])
     seg = shape.segments @ R.T + origin
     if pose.right_hand is not None:
-        seg[RIGHT_ARM, 1] = clamp_hand(pose, shape, np.asarray(pose.right_hand, dtype=float))
+        seg[RIGHT_ARM, 1] = clamp_hand(pose, shape, np.asarray(pose.right_hand, dtype=float), seg[RIGHT_ARM, 0])
     if out is not None:
         out[...] = seg
         return out
@@ -113,10 +116,14 @@ class VelocityEstimator:
             return self.velocity
         raw = (points - self.prev) / dt
         self.prev[...] = points
-        if np.max(np.abs(raw)) > 10.0 * self.max_speed:
+        if np.abs(raw).max() > 10.0 * self.max_speed:
             self.velocity[...] = 0.0
             return self.velocity
-        np.clip(raw, -self.max_speed, self.max_speed, out=raw)
+        m = self.max_speed
+        np.minimum(np.maximum(raw, -m, out=raw), m, out=raw)  # clip (np.clip costs twice as much)
         alpha = dt / (dt + self.time_constant)
-        self.velocity += alpha * (raw - self.velocity)
+        # v += alpha (raw - v), in place
+        np.subtract(raw, self.velocity, out=raw)
+        raw *= alpha
+        self.velocity += raw
         return self.velocity
