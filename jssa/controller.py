@@ -137,7 +137,7 @@ class Controller:
     @property
     def state(self) -> np.ndarray:
         """[q; dq; ddq] as a 3 x n array."""
-        return np.vstack([self.q, self.dq, self.ddq])
+        return np.array((self.q, self.dq, self.ddq))  # (np.vstack costs 4x more)
 
     def stop(self) -> None:
         """Bring the arm to rest with bounded jerk (the internal replan), dropping the plan."""
@@ -157,7 +157,7 @@ class Controller:
         `max_jump` unless the next `reacquire_ticks` samples confirm it (then it is the person's
         new place). Returns whether the sample was taken; a refused one is counted."""
         cfg = self.config
-        vals = [pose.x, pose.y, pose.yaw] + ([] if pose.right_hand is None else list(np.ravel(pose.right_hand)))
+        vals = [pose.x, pose.y, pose.yaw] + ([] if pose.right_hand is None else np.ravel(pose.right_hand).tolist())
         if len(vals) not in (3, 6) or not all(math.isfinite(float(v)) for v in vals):
             self.refused_poses += 1
             return False
@@ -211,7 +211,8 @@ class Controller:
         else:
             segments = np.concatenate([human_capsules(p, self.human_shape) for p in poses])
         vel = self.velocity.update(segments, tau)
-        hand_speed = float(np.linalg.norm(vel[2, 1]))
+        v_hand = vel[2, 1]
+        hand_speed = math.sqrt(float(v_hand @ v_hand))  # |v| (np.linalg.norm: the same sum, slower)
 
         # host: the next plan when a task plan ran through and reached its goal (a plan the
         # filter changed is planned again toward the same goal), or a plan when asked for (a

@@ -4,6 +4,8 @@ replan request."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .jpc import JerkPlanner, Plan
@@ -11,7 +13,8 @@ from .robot import RobotModel
 
 
 def at_rest(x: np.ndarray, tol: float = 1e-6) -> bool:
-    return bool(np.all(np.abs(x[1:]) < tol))
+    """Every joint's velocity and acceleration (rows 1 and 2 of the state x, 3 x n) below tol."""
+    return bool((np.abs(x[1:]) < tol).all())
 
 
 class Task:
@@ -126,11 +129,13 @@ class HandoverTask(Task):
         if hand is None:
             return False
         if self.goal is not None:
-            self.tool_error = float(np.linalg.norm(self.robot.tool_position(x[0]) - self.goal))
+            e = self.robot.tool_position(x[0]) - self.goal
+            self.tool_error = math.sqrt(float(e @ e))
             self.done = self.tool_error < self.done_tolerance and hand_speed < self.still_speed
         if self.planned_hand is None:
             return True
-        return float(np.linalg.norm(np.asarray(hand) - self.planned_hand)) > self.replan_distance
+        r = np.asarray(hand) - self.planned_hand
+        return math.sqrt(float(r @ r)) > self.replan_distance
 
     @property
     def progress(self) -> float:
