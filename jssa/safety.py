@@ -339,11 +339,12 @@ class SafeControlQP:
         x_nom, xl, xu = u_nom / sc, lo / sc, hi / sc
         Lx = L * sc
         c = -(self.P @ x_nom)
-        best = float(np.where(Lx > 0, Lx * xu, Lx * xl).sum())
+        # the most L x reaches in the box: each variable at the bound its coefficient favours
+        best = sum(l * (h if l > 0 else w) for l, w, h in zip(Lx.tolist(), xl.tolist(), xu.tolist()))
         if best >= S:
-            norm = float(np.linalg.norm(Lx))  # unit row: better conditioned
+            norm = math.sqrt(float(Lx @ Lx))  # unit row: better conditioned
             if norm == 0.0:  # no control authority, and the constraint holds (S <= 0)
-                return np.clip(u_nom, lo, hi), False
+                return np.minimum(np.maximum(u_nom, lo), hi), False
             self._G[0] = Lx / norm
             self._h[0] = S / norm
             self.qp.update(c=c, G=self._G, h_l=self._h, x_l=xl, x_u=xu)
@@ -353,12 +354,12 @@ class SafeControlQP:
                 return np.minimum(np.maximum(self.qp.result.x * sc, lo), hi), False
         self._Gr[0, : self.n] = Lx
         self._h[0] = S
-        self.relaxed.update(c=np.r_[c, 0.0], G=self._Gr, h_l=self._h,
-                            x_l=np.r_[xl, 0.0], x_u=np.r_[xu, np.inf])
+        self.relaxed.update(c=np.concatenate((c, (0.0,))), G=self._Gr, h_l=self._h,
+                            x_l=np.concatenate((xl, (0.0,))), x_u=np.concatenate((xu, (np.inf,))))
         status = self.relaxed.solve()
         self.last_status = status
         if status == piqp.PIQP_SOLVED:
-            return np.clip(self.relaxed.result.x[: self.n] * sc, lo, hi), True
+            return np.minimum(np.maximum(self.relaxed.result.x[: self.n] * sc, lo), hi), True
         # the LP on the box: the vertex that maximises L u
         return np.where(Lx > 0, hi, lo), True
 
