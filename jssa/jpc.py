@@ -12,6 +12,7 @@ are never active and the solution is the QP's, computed in microseconds instead 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -47,6 +48,17 @@ def reach_matrix(N: int, tau: float) -> np.ndarray:
     return E
 
 
+@functools.lru_cache(maxsize=64)
+def _reach_system(N: int, tau: float, rows: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of E = reach_matrix(N, tau) and E E' (read-only, cached: a stop plans every joint
+    over the same few N, each tried again for every limit scale)."""
+    E = reach_matrix(N, tau)[list(rows)]
+    gram = E @ E.T
+    E.setflags(write=False)
+    gram.setflags(write=False)
+    return E, gram
+
+
 def free_response(x0: np.ndarray, N: int, tau: float) -> np.ndarray:
     """A^N x0 for states x0 (3 x n: position, velocity, acceleration rows)."""
     T = N * tau
@@ -57,12 +69,22 @@ def free_response(x0: np.ndarray, N: int, tau: float) -> np.ndarray:
     return out
 
 
-def rollout(x0: np.ndarray, jerks: np.ndarray, tau: float) -> np.ndarray:
-    """States after each tick, shape (K, 3, n), by the exact recursion (eq. 1)."""
+def rollout_velocity_acceleration(x0: np.ndarray, jerks: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """Velocities and accelerations after each tick (K x n each), by the exact recursion (eq. 1):
+    a_{k+1} = a_k + tau u_k,  v_{k+1} = v_k + tau a_k + tau^2/2 u_k."""
     acc = x0[2] + tau * np.cumsum(jerks, axis=0)
-    acc_prev = np.vstack([x0[2][None], acc[:-1]])
+    acc_prev = np.concatenate((x0[2:3], acc[:-1]))
     vel = x0[1] + np.cumsum(tau * acc_prev + 0.5 * tau * tau * jerks, axis=0)
-    vel_prev = np.vstack([x0[1][None], vel[:-1]])
+    return vel, acc
+
+
+def rollout(x0: np.ndarray, jerks: np.ndarray, tau: float) -> np.ndarray:
+    """States after each tick, shape (K, 3, n), by the exact recursion (eq. 1):
+    p_{k+1} = p_k + tau v_k + tau^2/2 a_k + tau^3/6 u_k, and v, a as in
+    `rollout_velocity_acceleration`."""
+    vel, acc = rollout_velocity_acceleration(x0, jerks, tau)
+    acc_prev = np.concatenate((x0[2:3], acc[:-1]))
+    vel_prev = np.concatenate((x0[1:2], vel[:-1]))
     pos = x0[0] + np.cumsum(tau * vel_prev + 0.5 * tau * tau * acc_prev + tau**3 / 6.0 * jerks, axis=0)
     return np.stack([pos, vel, acc], axis=1)
 
@@ -86,20 +108,21 @@ class JerkPlanner:
         """Largest |value| / limit over the plan of the given joints. A start state already beyond
         the scaled limits (a plan from a moving arm) is allowed up to the true limits."""
         jerk, acc, vel = self.limits.jerk[joints], self.limits.acceleration[joints], self.limits.velocity[joints]
-        states = rollout(x0, jerks, self.tau)
+        v, a = rollout_velocity_acceleration(x0, jerks, self.tau)  # (the positions are not needed)
         reach_v = np.abs(x0[1]) + x0[2] ** 2 / (2.0 * scale * jerk)  # speed it cannot avoid
         acc_lim = np.minimum(np.maximum(scale * acc, np.abs(x0[2])), acc)
         vel_lim = np.minimum(np.maximum(scale * vel, 1.02 * reach_v), vel)
         return max(
-            float(np.max(np.abs(jerks) / (scale * jerk))),
-            float(np.max(np.abs(states[:, 2]) / acc_lim)),
-            float(np.max(np.abs(states[:, 1]) / vel_lim)),
+            float((np.abs(jerks) / (scale * jerk)).max()),
+            float((np.abs(a) / acc_lim).max()),
+            float((np.abs(v) / vel_lim).max()),
         )
 
     def _solve(self, x0, goal, N, rows) -> np.ndarray:
-        E = reach_matrix(N, self.tau)[rows]
+        """The least-norm jerks E' (E E')^{-1} r of the rows (of the state) the goal fixes."""
+        E, gram = _reach_system(N, self.tau, tuple(rows))
         r = goal[rows] - free_response(x0, N, self.tau)[rows]
-        return E.T @ np.linalg.solve(E @ E.T, r)
+        return E.T @ np.linalg.solve(gram, r)
 
     def segment(self, x0: np.ndarray, target: np.ndarray, scale: float | None = None) -> np.ndarray:
         """Jerks (N x n) from state x0 (3 x n) to rest at `target` (n,), all joints together."""
