@@ -163,6 +163,8 @@ class DistanceModel:
         self._closest = 0
         self._human_objects = [gm.geometryObjects[g] for g in self.human_geoms]  # references
         self._human_cache = np.full((len(self.human_geoms), 2, 3), np.nan)
+        self._human_axes = np.full((len(self.human_geoms), 3), np.nan)
+        self._human_placements = [pin.SE3.Identity() for _ in self.human_geoms]
 
     def set_human(self, segments: np.ndarray) -> None:
         """Pose the human capsules from their world endpoints, shape (6 people, 2, 3) (m). Only the
@@ -171,26 +173,34 @@ class DistanceModel:
 
         Capsule i from a to b: its axis b - a, half-length |b - a| / 2, centre (a + b) / 2 and
         the rotation taking z to the axis, computed for all capsules in one numpy pass over the
-        array (per-capsule numpy on 3-vectors costs about 1 us a call)."""
+        array (per-capsule numpy on 3-vectors costs about 1 us a call). A capsule that only
+        translated (its axis unchanged: a walking person) keeps its rotation and half-length."""
         n = len(segments)
         moved = (segments != self._human_cache).reshape(n, 6).any(axis=1).tolist()
         if not any(moved):
             return
         a, b = segments[:, 0], segments[:, 1]
         axes = b - a
+        turned = (axes != self._human_axes).any(axis=1).tolist()
         halves = (0.5 * np.sqrt(np.vecdot(axes, axes))).tolist()
         centres = 0.5 * (a + b)
-        shapes, objects = self._human_shapes, self._human_objects
-        for i, (m, half) in enumerate(zip(moved, halves)):
+        shapes, objects, placements = self._human_shapes, self._human_objects, self._human_placements
+        for i, (m, t, half) in enumerate(zip(moved, turned, halves)):
             if not m:
                 continue
-            shape = shapes[i]
-            if shape.halfLength != half:  # the right arm stretches with the hand
-                shape.halfLength = half
-                shape.computeLocalAABB()
-            rot = pin.Quaternion.FromTwoVectors(_Z, axes[i]) if half > 1e-12 else _IDENTITY_Q
-            objects[i].placement = pin.SE3(rot, centres[i])
+            if t:
+                shape = shapes[i]
+                if shape.halfLength != half:  # the right arm stretches with the hand
+                    shape.halfLength = half
+                    shape.computeLocalAABB()
+                rot = pin.Quaternion.FromTwoVectors(_Z, axes[i]) if half > 1e-12 else _IDENTITY_Q
+                placements[i] = M = pin.SE3(rot, centres[i])
+            else:
+                M = placements[i]
+                M.translation = centres[i]
+            objects[i].placement = M  # (a copy into the geometry object)
         self._human_cache[...] = segments
+        self._human_axes[...] = axes
 
     def critical_pair(self, human_segments: np.ndarray, human_velocity: np.ndarray) -> CriticalPair:
         """The closest pair over all robot x agent pairs, for the placements of the last
