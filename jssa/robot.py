@@ -3,6 +3,7 @@ kinematics of a point on a link up to the jerk (paper eq. 10)."""
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -215,17 +216,18 @@ class RobotModel:
         self._prepared = None
         q = q0.copy()
         lo, hi = self.limits.lower, self.limits.upper
+        damping = 1e-4 * np.eye(3)
         err_norm = np.inf
         for _ in range(iters):
             pin.framesForwardKinematics(self.model, self.data, q)
             err = target - self.data.oMf[self.tool_frame_id].translation
-            err_norm = float(np.linalg.norm(err))
+            err_norm = math.sqrt(float(err @ err))  # |err| (np.linalg.norm: the same, slower)
             if err_norm < tol:
                 break
             J = pin.computeFrameJacobian(self.model, self.data, q, self.tool_frame_id,
                                          pin.LOCAL_WORLD_ALIGNED)[:3]
-            dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(3), err)
-            q = np.clip(q + dq, lo, hi)
+            dq = J.T @ np.linalg.solve(J @ J.T + damping, err)
+            q = np.minimum(np.maximum(q + dq, lo), hi)  # clip to the joint range
         else:
             pin.framesForwardKinematics(self.model, self.data, q)
             err_norm = float(np.linalg.norm(target - self.data.oMf[self.tool_frame_id].translation))
