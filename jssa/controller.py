@@ -158,7 +158,7 @@ class Controller:
         new place). Returns whether the sample was taken; a refused one is counted."""
         cfg = self.config
         vals = [pose.x, pose.y, pose.yaw] + ([] if pose.right_hand is None else np.ravel(pose.right_hand).tolist())
-        if len(vals) not in (3, 6) or not all(math.isfinite(float(v)) for v in vals):
+        if len(vals) not in (3, 6) or not all(map(math.isfinite, map(float, vals))):
             self.refused_poses += 1
             return False
         last = self._poses[p]
