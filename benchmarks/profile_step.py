@@ -44,6 +44,7 @@ PARTS = [
     ("human capsules", "human.py", "human_capsules"),
     ("human velocity estimate", "human.py", "update"),
     ("task / host planning", "tasks.py", "plan"),
+    ("internal replan (JerkPlanner.stop)", "jpc.py", "stop"),
     ("buffer pop", "jpc.py", "pop"),
     ("forward kinematics", "robot.py", "forward"),
     ("critical pair (all)", "geometry.py", "critical_pair"),
