@@ -163,25 +163,44 @@ class DistanceModel:
         self._closest = 0
         self._human_objects = [gm.geometryObjects[g] for g in self.human_geoms]  # references
         self._human_cache = np.full((len(self.human_geoms), 2, 3), np.nan)
+        self._human_axes = np.full((len(self.human_geoms), 3), np.nan)
+        self._human_placements = [pin.SE3.Identity() for _ in self.human_geoms]
 
     def set_human(self, segments: np.ndarray) -> None:
         """Pose the human capsules from their world endpoints, shape (6 people, 2, 3) (m). Only the
         capsules that moved are touched; the placements go into the geometry objects (children
-        of the universe), which `updateGeometryPlacements` then applies with the robot's."""
-        changed = np.flatnonzero(np.any(segments != self._human_cache, axis=(1, 2)))
-        if changed.size == 0:
+        of the universe), which `updateGeometryPlacements` then applies with the robot's.
+
+        Capsule i from a to b: its axis b - a, half-length |b - a| / 2, centre (a + b) / 2 and
+        the rotation taking z to the axis, computed for all capsules in one numpy pass over the
+        array (per-capsule numpy on 3-vectors costs about 1 us a call). A capsule that only
+        translated (its axis unchanged: a walking person) keeps its rotation and half-length."""
+        n = len(segments)
+        moved = (segments != self._human_cache).reshape(n, 6).any(axis=1).tolist()
+        if not any(moved):
             return
-        for i in changed.tolist():
-            a, b = segments[i]
-            axis = b - a
-            half = 0.5 * math.sqrt(float(axis @ axis))
-            shape = self._human_shapes[i]
-            if shape.halfLength != half:  # the right arm stretches with the hand
-                shape.halfLength = half
-                shape.computeLocalAABB()
-            rot = pin.Quaternion.FromTwoVectors(_Z, axis) if half > 1e-12 else _IDENTITY_Q
-            self._human_objects[i].placement = pin.SE3(rot, 0.5 * (a + b))
-        self._human_cache[changed] = segments[changed]
+        a, b = segments[:, 0], segments[:, 1]
+        axes = b - a
+        turned = (axes != self._human_axes).any(axis=1).tolist()
+        halves = (0.5 * np.sqrt(np.vecdot(axes, axes))).tolist()
+        centres = 0.5 * (a + b)
+        shapes, objects, placements = self._human_shapes, self._human_objects, self._human_placements
+        for i, (m, t, half) in enumerate(zip(moved, turned, halves)):
+            if not m:
+                continue
+            if t:
+                shape = shapes[i]
+                if shape.halfLength != half:  # the right arm stretches with the hand
+                    shape.halfLength = half
+                    shape.computeLocalAABB()
+                rot = pin.Quaternion.FromTwoVectors(_Z, axes[i]) if half > 1e-12 else _IDENTITY_Q
+                placements[i] = M = pin.SE3(rot, centres[i])
+            else:
+                M = placements[i]
+                M.translation = centres[i]
+            objects[i].placement = M  # (a copy into the geometry object)
+        self._human_cache[...] = segments
+        self._human_axes[...] = axes
 
     def critical_pair(self, human_segments: np.ndarray, human_velocity: np.ndarray) -> CriticalPair:
         """The closest pair over all robot x agent pairs, for the placements of the last
@@ -202,23 +221,27 @@ class DistanceModel:
                 if k != self._closest and results[k].min_distance < activation]
 
     def _pair(self, k: int, human_segments: np.ndarray, human_velocity: np.ndarray) -> CriticalPair:
+        """The CriticalPair of pair k from coal's result: M and H are the witness points moved
+        along the normal by the radii, H's velocity interpolates the capsule's endpoint
+        velocities at H's place s on the axis, v_H = v_a + s (v_b - v_a)."""
         robot = self.robot
         res = self.geom_data.distanceResults[k]
         ri, agent_id, agent_r = self.pair_info[k]
         cap = robot.capsules[ri]
-        n = np.asarray(res.normal)
+        n = res.normal
         surf_r, surf_a = res.getNearestPoint1(), res.getNearestPoint2()
         M = surf_r - cap.radius * n
         H = surf_a + agent_r * n
         joint = robot.capsule_joint[ri]
         if agent_id < OBSTACLE_ID_OFFSET:
             row = human_index(agent_id, len(self.human_radii) // self.people)
-            a, b = human_segments[row]
-            ab = b - a
+            seg, vel = human_segments[row], human_velocity[row]  # (indexing rows: unpacking costs 5x)
+            a = seg[0]
+            ab = seg[1] - a
             L2 = float(ab @ ab)
             s = min(max(float((H - a) @ ab) / L2, 0.0), 1.0) if L2 > 1e-12 else 0.0
-            va, vb = human_velocity[row]
-            vH = va + s * (vb - va)
+            va = vel[0]
+            vH = va + s * (vel[1] - va)
         else:
             vH = np.zeros(3)
         return CriticalPair(
