@@ -440,7 +440,10 @@ class Publisher:
             rrd = self.recordings_dir / f"{stem}-{n}.rrd"
             n += 1
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=rrd.stem)
-        rec.save(str(rrd), default_blueprint=blueprint())
+        # No footer: rerun's file sink keeps the footer's manifest (a row per chunk, about 1 KB) in
+        # memory until the file closes, which grew the demo by ~10 MB per minute of recording.
+        # The file stays a valid .rrd (as a killed recording's is); readers scan it whole.
+        rec.save(str(rrd), default_blueprint=blueprint(), write_footer=False)
         rc = Recording(rrd=rrd, toml=rrd.with_suffix(".toml"), rec=rec, stream=None,
                        path=HumanPath(0, self.shape, self.tau), info=info, started=started)
         self.recording = rc
