@@ -94,6 +94,68 @@ print(json.dumps({"late": late, "stalls": stalls}), flush=True)
 """
 
 
+# ---- the server's memory, from inside (--mem-probe): app.main under a sampling thread ------------------------
+# Every JSSA_MEMPROBE_PERIOD s: RSS, glibc's malloc statistics (mallinfo2: bytes in use, free but kept, mmapped),
+# Python's allocated blocks and the objects the garbage collector tracks; with JSSA_MEMPROBE_TRIM=1 the RSS
+# again after malloc_trim(0) (what the process would hold if glibc returned its free pages); with
+# JSSA_MEMPROBE_TRACEMALLOC=1 a tracemalloc snapshot at JSSA_MEMPROBE_T1 and JSSA_MEMPROBE_T2 (s after the
+# start) and their difference by line. Written as JSON to JSSA_MEMPROBE at every sample. tracemalloc slows
+# every allocation: its runs are for the memory only, not for the timing.
+MEMPROBE = r"""
+import ctypes, gc, json, os, runpy, sys, threading, time
+out, period = os.environ["JSSA_MEMPROBE"], float(os.environ.get("JSSA_MEMPROBE_PERIOD", "5"))
+trim = os.environ.get("JSSA_MEMPROBE_TRIM") == "1"
+trace = os.environ.get("JSSA_MEMPROBE_TRACEMALLOC") == "1"
+t1, t2 = float(os.environ.get("JSSA_MEMPROBE_T1", "20")), float(os.environ.get("JSSA_MEMPROBE_T2", "60"))
+libc = ctypes.CDLL("libc.so.6")
+class MallInfo2(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_size_t) for n in
+                ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
+libc.mallinfo2.restype = MallInfo2
+if trace:
+    import tracemalloc
+    tracemalloc.start(int(os.environ.get("JSSA_MEMPROBE_FRAMES", "8")))
+def rss():
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+def sample(t):
+    m = libc.mallinfo2()
+    s = {"t": round(t, 2), "rss_mb": rss(), "malloc_in_use_mb": (m.uordblks + m.hblkhd) / 2**20,
+         "malloc_free_kept_mb": m.fordblks / 2**20, "malloc_mmapped_mb": m.hblkhd / 2**20, "malloc_arena_mb": m.arena / 2**20,
+         "py_blocks": sys.getallocatedblocks(), "gc_objects": len(gc.get_objects()), "threads": threading.active_count()}
+    if trace:
+        s["traced_mb"] = tracemalloc.get_traced_memory()[0] / 2**20
+    if trim:
+        libc.malloc_trim(0)
+        s["rss_after_trim_mb"] = rss()
+    return s
+def probe():
+    t0, res, snaps = time.monotonic(), {"samples": []}, {}
+    while True:
+        t = time.monotonic() - t0
+        res["samples"].append(sample(t))
+        if trace:
+            for name, at in (("t1", t1), ("t2", t2)):
+                if name not in snaps and t >= at:
+                    snaps[name] = tracemalloc.take_snapshot()
+                    if name == "t2" and "t1" in snaps:
+                        for key in ("lineno", "traceback"):
+                            diff = snaps["t2"].compare_to(snaps["t1"], key)[:25]
+                            res["tracemalloc_diff_" + key] = [
+                                {"kb": d.size_diff / 1024, "count": d.count_diff,
+                                 "where": [f"{fr.filename}:{fr.lineno}" for fr in d.traceback][-8:]} for d in diff]
+        with open(out + ".tmp", "w") as f:
+            json.dump(res, f, indent=1)
+        os.replace(out + ".tmp", out)
+        time.sleep(period)
+threading.Thread(target=probe, name="memprobe", daemon=True).start()
+sys.argv = ["app.main", *sys.argv[1:]]
+runpy.run_module("app.main", run_name="__main__", alter_sys=True)
+"""
+
+
 def cpu_pressure_us() -> int | None:
     try:
         with open("/proc/pressure/cpu") as f:
@@ -337,6 +399,10 @@ def loop_report(loop: dict, t_start: float, t_end: float, stalls: list, tau: flo
 def run(args) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="jssa-load-"))
     demo = Demo(tmp, "--record", *(["--no-rerun"] if args.no_live else []))  # the live stream is on by default
+    if args.mem_probe:  # the same server under the sampling thread of MEMPROBE (the environment says what to sample)
+        assert demo.cmd[1:3] == ["-m", "app.main"], demo.cmd
+        demo.cmd[1:3] = ["-c", MEMPROBE]
+        os.environ["JSSA_MEMPROBE"] = str(Path(args.mem_probe).resolve())
     sleeper = subprocess.Popen([sys.executable, "-c", SLEEPER], stdout=subprocess.PIPE, text=True)
     assert sleeper.stdout.readline().strip() == "ready"
     flooder = None
@@ -502,6 +568,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="also save the per-tick timing, the bare loop's samples and the RSS samples")
     p.add_argument("--keep", action="store_true", help="keep the server's recording (its path is in the JSON)")
     p.add_argument("--json", metavar="PATH", default=None, help="write the figures as JSON")
+    p.add_argument("--mem-probe", metavar="PATH.json", default=None,
+                   help="sample the server's memory from inside (RSS, malloc statistics, Python objects; "
+                        "JSSA_MEMPROBE_TRIM=1: RSS after malloc_trim; JSSA_MEMPROBE_TRACEMALLOC=1: tracemalloc diff "
+                        "between JSSA_MEMPROBE_T1 and _T2 s) into this file; see MEMPROBE")
     args = p.parse_args(argv)
     if args.clients < 1 or not 1 <= args.seconds <= 3600 or args.gui_rate < 0 or not 0 <= args.flood_sliders <= 1:
         p.error("--clients >= 1, 1 <= --seconds <= 3600, --gui-rate >= 0, 0 <= --flood-sliders <= 1")
