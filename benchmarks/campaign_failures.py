@@ -2,16 +2,26 @@
 half second before the first d < d_min laid out.
 
     .venv/bin/python benchmarks/campaign_failures.py docs/campaign-1.0.json [--algo jssa]
-                                                     [--kappa K] [--json PATH]
+        [--paper] [--credit robot|all] [--rate closing|fixed] [--kappa K] [--constraints single|all]
+        [--episodes 0,2,5] [--json PATH]
 
 The episodes are rebuilt from the campaign's config (`jssa.campaign.episode`, a function of the
 seed and the index) and run with the campaign's parameters (the defaults, d_min from the config),
 so the replay is the campaign's run. Per failing episode: when, which robot link and human part,
 the distance, closing speed and safety index phi at the first violation, what the human was doing
 (walking in, turning, standing, reaching, leaving), and in the 0.5 s before: the ticks the filter
-acted, the ticks phi was positive while the filter let the nominal through, the largest
-|u| / jerk bound, the switches of the critical pair. `--kappa K` replays with the relative fall
-rate kappa = K instead (a diagnostic of the index bound, not the campaign's setting).
+acted, the ticks phi was positive while the filter let the nominal through, the ticks phi was <= 0
+("safe" by the index) while the distance fell, how much larger the index's d-ddot was there than
+the measured one, the largest |u| / jerk bound, the switches of the critical pair. And whether any
+motion of the arm could have helped: the person's closest approach over the whole episode to the
+base capsule, which no joint moves (below d_min: no filter can keep d >= d_min), and to the whole
+arm held in the best of a grid of static retreat postures (J1 every 15 deg, five foldings): with
+foresight, the arm could have gone there from the start.
+
+`--paper` replays with the paper's switching rule (credit all, rate fixed); `--credit`, `--rate`,
+`--kappa` set one part of it, `--constraints all` guards every nearby pair (jssa.multi): all of
+them diagnostics, not the campaign's setting. `--episodes` replays the given episodes instead of
+the campaign's failing ones.
 """
 
 from __future__ import annotations
@@ -23,14 +33,17 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from jssa.campaign import CampaignConfig, episode  # noqa: E402
 from jssa.dynamics import TAU  # noqa: E402
+from jssa.geometry import DistanceModel  # noqa: E402
+from jssa.human import HumanShape, human_capsules  # noqa: E402
 from jssa.robot import RobotModel  # noqa: E402
-from jssa.safety import IndexParams  # noqa: E402
+from jssa.safety import BOUND_CREDITS, BOUND_RATES, IndexParams  # noqa: E402
 from jssa.simulation import run_scenario  # noqa: E402
 
 HUMAN = {1: "head", 2: "core body", 3: "right arm", 4: "left arm", 5: "right leg", 6: "left leg"}
@@ -59,13 +72,47 @@ def phase(sc, t: float) -> str:
     return "leaving"
 
 
-def analyse(index: int, cfg: CampaignConfig, algo: str, params: IndexParams, robot: RobotModel) -> dict:
+def retreat_postures(robot: RobotModel) -> list[np.ndarray]:
+    """Static postures to retreat to: J1 every 15 deg, each with five foldings of J2, J3, J5."""
+    lo, hi = robot.model.lowerPositionLimit, robot.model.upperPositionLimit
+    out = []
+    for j1 in np.arange(-165, 166, 15):
+        for j2, j3, j5 in ((-40, 60, -90), (-30, 100, 0), (0, 0, -90), (-60, 90, -60), (20, 150, -100)):
+            out.append(np.clip(np.radians([j1, j2, j3, 0, j5, 0]), lo, hi))
+    return out
+
+
+def reachable_clearance(sc, robot: RobotModel, dt: float = 0.02) -> tuple[float, float]:
+    """(closest approach of the person to the base capsule, the person's closest approach to the
+    arm held in the best static retreat posture) over the whole episode (m), every dt seconds."""
+    shape = HumanShape()
+    dm = DistanceModel(robot, shape.radii)
+    postures = retreat_postures(robot)
+    base_pairs = [k for k, (ri, *_) in enumerate(dm.pair_info) if ri == 0]
+    best = np.full(len(postures), np.inf)
+    base = np.inf
+    for t in np.arange(0.0, sc.duration, dt):
+        dm.set_human(human_capsules(sc.human_pose(t), shape))
+        for i, q in enumerate(postures):
+            robot.forward(q)
+            pin.updateGeometryPlacements(robot.model, robot.data, dm.geom_model, dm.geom_data)
+            pin.computeDistances(dm.geom_model, dm.geom_data)
+            res = dm.geom_data.distanceResults
+            best[i] = min(best[i], min(r.min_distance for r in res))
+            if i == 0:
+                base = min(base, min(res[k].min_distance for k in base_pairs))
+    return float(base), float(best.max())
+
+
+def analyse(index: int, cfg: CampaignConfig, algo: str, params: IndexParams, robot: RobotModel,
+            constraints: str = "single") -> dict:
     sc = episode(index, cfg)
-    res = run_scenario(sc, algo, params, robot=robot)
+    res = run_scenario(sc, algo, params, robot=robot, constraints=constraints)
     log, lim = res.log, robot.limits
     below = np.flatnonzero(log.d < cfg.d_min)
     if below.size == 0:
         return {"episode": index, "task": sc.task, "fails": False, "min_distance": float(log.d.min())}
+    base, retreat = reachable_clearance(sc, robot)
     k = int(below[0])
     w = slice(max(0, k - int(round(WINDOW_S / TAU))), k + 1)
     pair = log.robot_link[w] * 100 + log.agent_id[w]
@@ -73,12 +120,20 @@ def analyse(index: int, cfg: CampaignConfig, algo: str, params: IndexParams, rob
     phi_pos_idle = int(np.sum((log.phi[w] > 0) & ~log.active[w]))
     active = int(np.sum(log.active[w]))
     n = int(log.active[w].size)
-    if active == 0 and np.all(log.phi[w] <= 0):
-        why = "phi <= 0 throughout: the index saw no danger"
+    # "safe" by the index while the distance falls; the index's d-ddot against the measured one
+    # (the derivative of d-dot along the run, on ticks where the critical pair stays the same)
+    same = np.r_[False, np.diff(pair) == 0] & np.r_[np.diff(pair) == 0, False]
+    measured = np.gradient(log.d_dot[w], TAU)
+    fooled = (log.phi[w] <= 0) & (log.d_dot[w] < 0) & ~log.active[w]
+    excess = (log.d_ddot[w] - measured)[fooled & same]
+    if base < cfg.d_min:
+        why = "unavoidable: the person reaches the fixed base"
     elif phi_pos_idle >= 0.5 * n:
-        why = "phi > 0 but falling by itself: the filter let the nominal through"
+        why = "phi > 0, filter idle"
+    elif int(fooled.sum()) >= 0.5 * n:
+        why = "phi <= 0 while d falls"
     elif active >= 0.5 * n:
-        why = "filter acting, the arm could not get away in time"
+        why = "filter acting, not enough"
     else:
         why = "mixed"
     return {
@@ -90,7 +145,10 @@ def analyse(index: int, cfg: CampaignConfig, algo: str, params: IndexParams, rob
         "ticks_in_window": n, "active_ticks": active, "phi_positive_idle_ticks": phi_pos_idle,
         "max_jerk_ratio": float(jerk.max()), "pair_switches": int(np.sum(np.diff(pair) != 0)),
         "max_speed_ratio": float(np.max(np.abs(log.dq[w]) / lim.velocity)),
-        "infeasible_ticks": int(np.sum(log.infeasible[w])), "why": why,
+        "infeasible_ticks": int(np.sum(log.infeasible[w])),
+        "phi_nonpositive_closing_ticks": int(fooled.sum()),
+        "index_d_ddot_excess": float(np.median(excess)) if excess.size else None,
+        "base_clearance": base, "retreat_clearance": retreat, "why": why,
     }
 
 
@@ -98,37 +156,57 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("campaign_json")
     ap.add_argument("--algo", default="jssa")
+    ap.add_argument("--paper", action="store_true", help="replay with the paper's switching rule (credit all, rate fixed)")
+    ap.add_argument("--credit", choices=BOUND_CREDITS, default=None, help="replay with this credit rule")
+    ap.add_argument("--rate", choices=BOUND_RATES, default=None, help="replay with this rate rule")
     ap.add_argument("--kappa", type=float, default=None, help="replay with this kappa (1/s), a diagnostic")
+    ap.add_argument("--constraints", choices=("single", "all"), default=None,
+                    help="replay guarding the critical pair only or every nearby pair (default: the campaign's)")
+    ap.add_argument("--episodes", default=None, help="comma-separated episodes to replay (default: the failing ones)")
     ap.add_argument("--json", metavar="PATH", default=None)
     args = ap.parse_args(argv)
     data = json.loads(Path(args.campaign_json).read_text())
     cfg = CampaignConfig(**data["config"])
     failing = data["summary"][args.algo]["failing_episodes"]
+    if args.episodes:
+        failing = [int(e) for e in args.episodes.split(",")]
     params = IndexParams(d_min=cfg.d_min)
-    if args.kappa is not None:
-        params = dataclasses.replace(params, kappa=args.kappa)
+    changes = {}
+    if args.paper:
+        changes.update(credit="all", rate="fixed")
+    for key in ("credit", "rate", "kappa"):
+        if getattr(args, key) is not None:
+            changes[key] = getattr(args, key)
+    params = dataclasses.replace(params, **changes)
+    constraints = args.constraints or cfg.constraints
     robot = RobotModel()
-    rows = [analyse(i, cfg, args.algo, params, robot) for i in failing]
-    print(f"{args.algo}, v_max {cfg.v_max:g} m/s, seed {cfg.seed}: {len(failing)} failing episodes in the campaign"
-          + (f"; replayed with kappa = {args.kappa:g} 1/s" if args.kappa is not None else ""))
+    rows = [analyse(i, cfg, args.algo, params, robot, constraints) for i in failing]
+    replay = ", ".join(f"{k} = {v}" for k, v in changes.items())
+    print(f"{args.algo}, v_max {cfg.v_max:g} m/s, seed {cfg.seed}: {len(failing)} episodes replayed "
+          f"(credit {params.credit}, rate {params.rate}, eta {params.eta:g}, kappa {params.kappa:g}, constraints "
+          f"{constraints})" + (f"; changed from the campaign's: {replay}" if replay else ""))
     print("| episode | task | t (s) | link - human part | human | d (m) | closing (m/s) | min d (m) | "
-          "filter acted / phi>0 idle (of ticks in 0.5 s) | max jerk ratio | pair switches | why |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "filter acted / phi>0 idle / phi<=0 closing (of ticks in 0.5 s) | index d-ddot excess (m/s^2) | "
+          "max jerk ratio | pair switches | base / retreat clearance (m) | why |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         if not r["fails"]:
-            print(f"| {r['episode']} | {r['task']} | - | - | - | - | - | {r['min_distance']:.3f} | no violation | | | |")
+            print(f"| {r['episode']} | {r['task']} | - | - | - | - | - | {r['min_distance']:.3f} | no violation | | | | | |")
             continue
+        excess = "-" if r["index_d_ddot_excess"] is None else f"{r['index_d_ddot_excess']:+.2f}"
         print(f"| {r['episode']} | {r['task']}{' + hand' if r['hand'] else ''} | {r['t']:.2f} | {r['robot_link']} - "
               f"{r['human']} | {r['human_doing']} | {r['d']:.3f} | {r['closing_speed']:.2f} | {r['min_distance']:.3f} | "
-              f"{r['active_ticks']} / {r['phi_positive_idle_ticks']} (of {r['ticks_in_window']}) | "
-              f"{r['max_jerk_ratio']:.2f} | {r['pair_switches']} | {r['why']} |")
+              f"{r['active_ticks']} / {r['phi_positive_idle_ticks']} / {r['phi_nonpositive_closing_ticks']} "
+              f"(of {r['ticks_in_window']}) | {excess} | {r['max_jerk_ratio']:.2f} | {r['pair_switches']} | "
+              f"{r['base_clearance']:.3f} / {r['retreat_clearance']:.3f} | {r['why']} |")
     still = [r for r in rows if r["fails"]]
     kinds: dict[str, int] = {}
     for r in still:
         kinds[r["why"]] = kinds.get(r["why"], 0) + 1
     print(f"\n{len(still)} of {len(rows)} replayed episodes break d_min; " + "; ".join(f"{v}: {k}" for k, v in kinds.items()))
     if args.json:
-        Path(args.json).write_text(json.dumps({"config": data["config"], "algo": args.algo, "kappa": args.kappa,
+        Path(args.json).write_text(json.dumps({"config": data["config"], "algo": args.algo,
+                                               "params": dataclasses.asdict(params), "constraints": constraints,
                                                "rows": rows}, indent=2) + "\n")
     return 0
 

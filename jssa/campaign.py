@@ -7,6 +7,7 @@ as a scenario file that `jssa run` replays (and the demo can play)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import time
@@ -30,6 +31,7 @@ class CampaignConfig:
     v_max: float = 1.0          # m/s, the fastest walk
     keep_out: float = 0.55      # m from the pedestal axis: the closest a stop point may be
     d_min: float = 0.05
+    constraints: str = "single"  # jssa: the critical pair only (the paper) | all: every pair nearby
 
 
 def episode(index: int, cfg: CampaignConfig) -> Scenario:
@@ -97,7 +99,7 @@ def _run_episode(args) -> dict:
     sc = episode(index, cfg)
     params = IndexParams(d_min=cfg.d_min)
     t0 = time.perf_counter()
-    res = run_scenario(sc, algo, params)
+    res = run_scenario(sc, algo, params, constraints=cfg.constraints)
     m = res.metrics
     failed = m["violation_ticks"] > 0
     why = None
@@ -151,7 +153,8 @@ def run_campaign(cfg: CampaignConfig, algos=("jssa", "ssa", "none"), workers: in
                 rows.append(fut.result())
                 bar.step()
     rows.sort(key=lambda r: (r["algorithm"], r["episode"]))
-    return {"config": cfg.__dict__, "episodes": rows, "summary": summarise(rows, algos)}
+    return {"config": cfg.__dict__, "index_params": dataclasses.asdict(IndexParams(d_min=cfg.d_min)),
+            "episodes": rows, "summary": summarise(rows, algos)}
 
 
 def summarise(rows: list[dict], algos) -> dict:

@@ -54,13 +54,23 @@ def check_lambdas(lambda1: float, lambda2: float) -> None:
         )
 
 
+BOUND_CREDITS = ("robot", "all")
+"""What may count toward the fall of a positive index (`index_bound`): only the arm's own share
+(`robot`, the default) or any change, the person's motion included (`all`, the paper's rule)."""
+BOUND_RATES = ("closing", "fixed")
+"""How fast a positive index must fall (`index_bound`): at least eta and kappa phi per second and
+fast enough to reach phi <= 0 before d reaches d_min at its present closing speed (`closing`, the
+default), or by eta and kappa alone (`fixed`, the paper's rule)."""
+
+
 @dataclass(frozen=True)
 class IndexParams:
     """Parameters of the safety index (6) and of the switching rule.
 
     d_min (m) safety margin; lambda1 (s), lambda2 (s^2) the index's coefficients; eta (1/s, in
     units of phi) and kappa (1/s) the absolute and relative rates at which phi must fall while it
-    is positive (see `index_bound`).
+    is positive; `credit` and `rate` the form of that rule (see `index_bound`).
+    ``IndexParams(credit="all", rate="fixed")`` is the paper's rule.
     """
 
     d_min: float = 0.05
@@ -68,8 +78,14 @@ class IndexParams:
     lambda2: float = 1.0
     eta: float = 0.5
     kappa: float = 0.0
+    credit: str = "robot"
+    rate: str = "closing"
 
     def __post_init__(self) -> None:
+        if self.credit not in BOUND_CREDITS:
+            raise InvalidParameter(f"credit = {self.credit!r}: choose one of {', '.join(BOUND_CREDITS)}")
+        if self.rate not in BOUND_RATES:
+            raise InvalidParameter(f"rate = {self.rate!r}: choose one of {', '.join(BOUND_RATES)}")
         if not (math.isfinite(self.d_min) and self.d_min >= 0):
             raise InvalidParameter(f"d_min = {self.d_min!r} must be a finite distance >= 0 (m)")
         if not (math.isfinite(self.eta) and self.eta >= 0):
@@ -130,18 +146,57 @@ def index_times_distance(delta: np.ndarray, p: IndexParams, radius_sum: float) -
     return value, grad
 
 
-def index_bound(phi: float, p: IndexParams, tau: float) -> float:
+def index_bound(phi: float, p: IndexParams, tau: float, phi_human: float | None = None,
+                t_close: float = math.inf) -> float:
     """The bound b that phi(x_{k+1}) <= b enforces (design note 1).
 
     Inside the safe set (phi_k <= 0) it is the paper's phi(x_{k+1}) <= 0. Outside it, where one
-    bounded-jerk tick cannot reach phi <= 0, the index must fall, by eta tau and by the fraction
-    kappa tau of itself: b = max(0, min(phi_k - eta tau, (1 - kappa tau) phi_k)). The relative
-    part matters: phi is several units when a hand reaches at 1.5 m/s, and a fixed small fall is
-    met by the geometry alone (d-ddot grows as the hand closes in) while the arm stands still.
+    bounded-jerk tick cannot reach phi <= 0, the index must fall:
+
+        b = max(0, ref - fall),   fall = max(eta tau, kappa tau phi_k, tau phi_k / t_close).
+
+    The paper's rule (`credit="all"`, `rate="fixed"`) is ref = phi_k, fall = max(eta tau,
+    kappa tau phi_k). Its weakness: a small fixed fall is met by the geometry alone (d-ddot grows
+    while the person closes in, phi falls several times faster than asked) while the arm does
+    nothing and d keeps falling. Two remedies, each optional:
+
+    - `phi_human` (credit = robot): phi after one tick of the person's constant-velocity motion
+      with the arm's relative state held (`index_after_human_step`). With ref = min(phi_k,
+      phi_human) the arm's own share of the change, phi(x_{k+1}) - phi_human, must be <= -fall:
+      a person whose motion lowers phi is not credited, one whose motion raises it is still
+      charged.
+    - `t_close` (rate = closing): the time d takes to reach d_min at its present speed
+      (`closing_time`). Falling by tau phi_k / t_close per tick takes phi to 0 by the time d
+      would reach d_min, whatever the units of phi; t_close <= tau asks for b = 0 at once. A slow
+      approach (a handover's last centimetres, t_close of seconds) asks for little more than eta.
     """
     if phi <= 0.0:
         return 0.0
-    return max(0.0, min(phi - p.eta * tau, (1.0 - p.kappa * tau) * phi))
+    ref = phi if phi_human is None else min(phi, phi_human)
+    fall = max(p.eta * tau, p.kappa * tau * phi)
+    if t_close < math.inf:
+        fall = max(fall, phi if t_close <= tau else phi * tau / t_close)
+    return max(0.0, ref - fall)
+
+
+def closing_time(d: float, d_dot: float, d_min: float) -> float:
+    """How long (s) the distance takes to fall from d to d_min at its present speed d_dot:
+    infinite while it does not fall, zero once d <= d_min."""
+    if d <= d_min:
+        return 0.0
+    if d_dot >= 0.0:
+        return math.inf
+    return (d - d_min) / -d_dot
+
+
+def index_after_human_step(delta: np.ndarray, agent_velocity: np.ndarray, p: IndexParams, radius_sum: float,
+                           tau: float) -> float:
+    """phi at the relative state delta (9,) with the person moved one tick along the
+    constant-velocity model (4) and the robot's state held (its position, velocity and
+    acceleration at k): the index that the person's motion alone would leave."""
+    moved = delta.copy()
+    moved[0:3] -= tau * agent_velocity
+    return safety_index(*distance_derivatives(moved, radius_sum), p)
 
 
 def predicted_relative_state(
@@ -402,6 +457,7 @@ class JSSAFilter(SafetyFilter):
     """The jerk-based safe set algorithm: index (6), prediction (11), constraint (13), QP (14)."""
 
     name = "jssa"
+    _bound_at: tuple[np.ndarray, CriticalPair] | None = None
 
     def constraint_row(self, q, dq, ddq, pair: CriticalPair):
         """(L, S, phi, d-dot, d-ddot, delta) of one pair: the index (6) at x_k, Delta (11) and the
@@ -412,12 +468,26 @@ class JSSAFilter(SafetyFilter):
         d, d_dot, d_ddot = distance_derivatives(delta, r)
         phi = safety_index(d, d_dot, d_ddot, p)
         Delta = predicted_relative_state(pk.p, pk.v, pk.a, pk.drift, pair.agent_point, pair.agent_velocity, tau)
+        self._bound_at = (delta, pair)  # the row's relative state and pair, for `bound`
         L, S = linearized_constraint(Delta, self.BC @ pk.J, p, r, self.bound(phi))
         return L, S, phi, d_dot, d_ddot, delta
 
     def bound(self, phi: float) -> float:
-        """What phi(x_{k+1}) must not exceed: the switching rule of `index_bound`."""
-        return index_bound(phi, self.params, self.tau)
+        """What phi(x_{k+1}) must not exceed: the switching rule of `index_bound`, for the row that
+        `constraint_row` is building (its relative state delta at x_k and its pair; outside a row,
+        the paper's rule)."""
+        p = self.params
+        if phi <= 0.0 or self._bound_at is None:
+            return index_bound(phi, p, self.tau)
+        delta, pair = self._bound_at
+        phi_h = None
+        if p.credit == "robot":
+            phi_h = index_after_human_step(delta, pair.agent_velocity, p, pair.radius_sum, self.tau)
+        t_close = math.inf
+        if p.rate == "closing":
+            d, d_dot, _ = distance_derivatives(delta, pair.radius_sum)
+            t_close = closing_time(d, d_dot, p.d_min)
+        return index_bound(phi, p, self.tau, phi_h, t_close)
 
     def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair) -> FilterOutput:
         L, S, phi, d_dot, d_ddot, delta = self.constraint_row(q, dq, ddq, pair)

@@ -16,8 +16,9 @@ from jssa.dynamics import TAU, cartesian_transition, step_joints
 from jssa.human import HumanPose
 from jssa.safety import (
     FILTERS, FilterOutput, IndexParams, InvalidParameter, JSSAFilter, NoFilter, SafeControlQP, SSAFilter,
-    admissible_jerk, check_lambdas, distance_derivatives, index_bound, index_times_distance, linearized_constraint,
-    make_filter, predicted_relative_state, project_halfspace_box, safety_index,
+    admissible_jerk, check_lambdas, closing_time, distance_derivatives, index_after_human_step, index_bound,
+    index_times_distance, linearized_constraint, make_filter, predicted_relative_state, project_halfspace_box,
+    safety_index,
 )
 
 HYP = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -67,7 +68,9 @@ def jssa_constraint(robot, params, q, dq, ddq, pair):
     phi = safety_index(d, d_dot, d_ddot, params)
     Delta = predicted_relative_state(pk.p, pk.v, pk.a, pk.drift, pair.agent_point, pair.agent_velocity, TAU)
     BJ = BC @ pk.J
-    b = index_bound(phi, params, TAU)
+    phi_h = index_after_human_step(delta, pair.agent_velocity, params, pair.radius_sum, TAU) if params.credit == "robot" else None
+    t_close = closing_time(d, d_dot, params.d_min) if params.rate == "closing" else math.inf
+    b = index_bound(phi, params, TAU, phi_h, t_close) if phi > 0 else 0.0
     L, S = linearized_constraint(Delta, BJ, params, pair.radius_sum, b)
     lo, hi = admissible_jerk(ddq, robot.limits, TAU, q, dq)
     return L, S, lo, hi, Delta, BJ, b, phi
@@ -125,6 +128,7 @@ def test_check_lambdas_accepts_exactly_the_polynomials_with_negative_real_roots(
 
 @pytest.mark.parametrize("kwargs, why", [
     (dict(d_min=-0.01), "d_min"), (dict(d_min=float("nan")), "d_min"), (dict(eta=-1.0), "eta"),
+    (dict(credit="person"), "credit"), (dict(rate="fast"), "rate"),
 ])
 def test_index_params_reject_a_negative_or_nan_margin_and_rate(kwargs, why):
     with pytest.raises(InvalidParameter, match=why):
@@ -134,6 +138,11 @@ def test_index_params_reject_a_negative_or_nan_margin_and_rate(kwargs, why):
 def test_index_params_defaults_are_the_papers():
     p = IndexParams()
     assert (p.d_min, p.lambda1, p.lambda2) == (0.05, 3.0, 1.0)
+
+
+def test_index_params_default_switching_rule_is_the_arms_own_share_at_the_closing_rate():
+    p = IndexParams()
+    assert (p.eta, p.kappa, p.credit, p.rate) == (0.5, 0.0, "robot", "closing")
 
 
 # ---- the index and the distance derivatives -----------------------------------------------------
@@ -282,6 +291,58 @@ def test_index_bound_is_zero_inside_the_safe_set_and_a_decrease_outside():
     assert index_bound(0.0, p, TAU) == 0.0
     assert index_bound(2.0, p, TAU) == pytest.approx(2.0 - 0.5 * TAU)
     assert index_bound(0.001, p, TAU) == 0.0
+
+
+@given(phi=st.floats(-5.0, 10.0), eta=st.floats(0.0, 5.0), kappa=st.floats(0.0, 100.0))
+@HYP
+def test_index_bound_without_the_person_or_the_closing_time_is_the_papers_rule(phi, eta, kappa):
+    for credit, rate in (("all", "fixed"), ("robot", "closing")):
+        p = IndexParams(eta=eta, kappa=kappa, credit=credit, rate=rate)
+        want = 0.0 if phi <= 0 else max(0.0, min(phi - eta * TAU, (1.0 - kappa * TAU) * phi))
+        assert index_bound(phi, p, TAU) == pytest.approx(want, abs=1e-12)
+
+
+def test_index_bound_does_not_credit_the_persons_motion_but_charges_it():
+    p = IndexParams(eta=0.5)
+    # the person's motion alone takes phi from 2.0 to 1.5: the arm must still take off eta tau
+    assert index_bound(2.0, p, TAU, phi_human=1.5) == pytest.approx(1.5 - 0.5 * TAU)
+    # it raises phi to 2.5: the arm must make up for it as in the paper's rule
+    assert index_bound(2.0, p, TAU, phi_human=2.5) == pytest.approx(2.0 - 0.5 * TAU)
+    # never below the safe set's boundary
+    assert index_bound(2.0, p, TAU, phi_human=-1.0) == 0.0
+
+
+def test_closing_time_is_the_time_to_d_min_at_the_present_speed():
+    assert closing_time(0.25, -0.5, 0.05) == pytest.approx(0.4)
+    assert closing_time(0.25, 0.0, 0.05) == math.inf and closing_time(0.25, 0.3, 0.05) == math.inf
+    assert closing_time(0.05, -0.5, 0.05) == 0.0 and closing_time(0.01, 0.5, 0.05) == 0.0
+
+
+def test_index_bound_at_the_closing_rate_takes_phi_to_zero_by_the_time_d_reaches_d_min():
+    p = IndexParams(eta=0.0)
+    phi, t0 = 3.0, 0.4  # d reaches d_min in 0.4 s at the present closing speed
+    ticks = int(round(t0 / TAU))
+    for k in range(ticks):
+        phi = index_bound(phi, p, TAU, t_close=t0 - k * TAU)  # the arm meets the bound exactly
+    assert phi == pytest.approx(0.0, abs=1e-9)
+    # a slow approach asks for little more than the fixed rate; d <= d_min asks for 0 at once
+    assert index_bound(0.2, IndexParams(), TAU, t_close=20.0) == pytest.approx(0.2 - 0.5 * TAU)
+    assert index_bound(2.0, p, TAU, t_close=0.0) == 0.0 and index_bound(2.0, p, TAU, t_close=math.inf) == 2.0
+
+
+def test_index_after_human_step_moves_only_the_person(rng):
+    p = IndexParams()
+    for _ in range(20):
+        delta = random_delta(rng)
+        before = delta.copy()
+        assert index_after_human_step(delta, np.zeros(3), p, 0.1, TAU) == pytest.approx(
+            safety_index(*distance_derivatives(delta, 0.1), p))
+        v_h = rng.uniform(-1, 1, 3)
+        moved = delta.copy()
+        moved[0:3] -= TAU * v_h
+        assert index_after_human_step(delta, v_h, p, 0.1, TAU) == pytest.approx(
+            safety_index(*distance_derivatives(moved, 0.1), p))
+        np.testing.assert_array_equal(delta, before)  # not changed in place
 
 
 # ---- U -----------------------------------------------------------------------------------------
@@ -499,6 +560,44 @@ def test_jssa_modifies_an_unsafe_nominal_so_that_l_u_meets_s(robot, distance_mod
     np.testing.assert_allclose(out.u, project_halfspace_box(u_nom, L, S, lo, hi), atol=1e-4 * robot.limits.jerk.max())
     # and the predicted index meets its bound (to the linearisation's accuracy)
     assert exact_phi_rho(Delta + BJ @ out.u, p, pair.radius_sum, b) <= 1e-6
+
+
+def passing_person_setup(robot, distance_model, shape):
+    """The arm at home at rest, a person 6 cm from the tool walking past it obliquely: phi > 0,
+    and the person's own motion lowers phi by far more than eta tau per tick."""
+    q, dq, ddq = robot.home.copy(), np.zeros(6), np.zeros(6)
+    pair = pair_for(robot, distance_model, shape, q, HumanPose(0.75, 0.0, np.pi), (-0.6, 0.5, 0.0))
+    return q, dq, ddq, pair
+
+
+@pytest.mark.parametrize("credit, rate", [("robot", "fixed"), ("all", "closing"), ("robot", "closing")])
+def test_a_positive_index_that_falls_by_the_persons_motion_alone_no_longer_lets_an_idle_arm_through(
+        robot, distance_model, shape, credit, rate):
+    q, dq, ddq, pair = passing_person_setup(robot, distance_model, shape)
+    paper = JSSAFilter(robot, IndexParams(credit="all", rate="fixed"), TAU)
+    out = paper(q, dq, ddq, np.zeros(6), pair)
+    assert out.phi > 0 and pair.distance < 0.1
+    assert not out.active  # the paper's rule: phi falls by itself, the idle arm passes
+    p = IndexParams(credit=credit, rate=rate)
+    new = JSSAFilter(robot, p, TAU)
+    out = new(q, dq, ddq, np.zeros(6), pair)
+    assert out.active
+    L, S, lo, hi, Delta, BJ, b, phi = jssa_constraint(robot, p, q, dq, ddq, pair)
+    assert L @ out.u >= S - 1e-8 * float(np.abs(L) @ robot.limits.jerk)
+    if credit == "robot":  # the arm's own share of the fall is at least eta tau
+        pk = robot.point_kinematics(q, dq, ddq, pair.joint_id, pair.point_in_joint)
+        delta = np.r_[pk.p - pair.agent_point, pk.v - pair.agent_velocity, pk.a]
+        phi_h = index_after_human_step(delta, pair.agent_velocity, p, pair.radius_sum, TAU)
+        assert exact_phi_rho(Delta + BJ @ out.u, p, pair.radius_sum, phi_h - p.eta * TAU) <= 1e-6
+
+
+def test_the_papers_rule_stays_reachable_and_matches_the_default_rule_where_nobody_moves(robot, distance_model, shape, rng):
+    q, dq, ddq = moving_state_near_home(rng, robot)
+    pair = pair_for(robot, distance_model, shape, q, HumanPose(0.8, 0.0, np.pi))  # the person stands still
+    u_nom = rng.uniform(-0.5, 0.5, 6) * robot.limits.jerk
+    paper = JSSAFilter(robot, IndexParams(credit="all", rate="fixed"), TAU)(q, dq, ddq, u_nom, pair)
+    own = JSSAFilter(robot, IndexParams(credit="robot", rate="fixed"), TAU)(q, dq, ddq, u_nom, pair)
+    np.testing.assert_allclose(own.u, paper.u, atol=1e-6 * robot.limits.jerk.max())
 
 
 def test_jssa_reports_the_critical_quantities_of_x_k(robot, distance_model, shape, jssa_filter):
