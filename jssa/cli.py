@@ -1,6 +1,7 @@
 """`jssa`: the headless command line.
 
     jssa run SCENARIO.toml [--algo jssa|ssa|ssm|cbf|none] [--lambda1 F] [--lambda2 F] [--dmin F]
+             [--credit robot|all] [--rate closing|fixed]
              [--eta F] [--record PATH.rrd] [--json PATH]
     jssa sweep SCENARIO --lambda1 6 7 8 --lambda2 6 7 8 [--json PATH] [--markdown PATH]
     jssa compare SCENARIO --algos jssa ssa none [--png DIR] [--json PATH] [--markdown PATH]
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .safety import IndexParams, InvalidParameter
+from .safety import BOUND_CREDITS, BOUND_RATES, IndexParams, InvalidParameter
 from .scenario import ALGORITHMS, ScenarioError, load_scenario
 
 EXIT_USAGE = 2
@@ -49,6 +50,8 @@ def _run(args) -> int:
         lambda2=args.lambda2 if args.lambda2 is not None else s.get("lambda2", 1.0),
         eta=args.eta if args.eta is not None else s.get("eta", IndexParams.eta),
         kappa=args.kappa if args.kappa is not None else s.get("kappa", IndexParams.kappa),
+        credit=args.credit or s.get("credit", IndexParams.credit),
+        rate=args.rate or s.get("rate", IndexParams.rate),
     )
     from .simulation import run_scenario
 
@@ -67,7 +70,8 @@ def _run(args) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps({"scenario": sc.name, "algorithm": algo,
                                    "lambda1": params.lambda1, "lambda2": params.lambda2, "d_min": params.d_min,
-                                   **m}, indent=2) + "\n")
+                                   "eta": params.eta, "kappa": params.kappa, "credit": params.credit,
+                                   "rate": params.rate, **m}, indent=2) + "\n")
         print(f"metrics: {out}")
     return 0
 
@@ -196,6 +200,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--dmin", type=float, default=None, help="safety margin d_min in m (default 0.05)")
     run.add_argument("--eta", type=float, default=None, help="required fall rate of phi while phi > 0 (default 0.5 /s)")
     run.add_argument("--kappa", type=float, default=None, help="relative fall rate of phi while phi > 0 (default 0 /s)")
+    run.add_argument("--credit", choices=BOUND_CREDITS, default=None,
+                     help="while phi > 0, what may count toward its fall: robot (the arm's own share, default) "
+                          "or all (the person's motion too, the rule read from the paper)")
+    run.add_argument("--rate", choices=BOUND_RATES, default=None,
+                     help="while phi > 0, how fast it must fall: closing (by the time d would reach d_min, "
+                          "default) or fixed (eta and kappa only)")
     run.add_argument("--constraints", choices=("single", "all"), default="single",
                      help="single: the critical pair only (the paper); all: a QP row for every pair within 0.5 m")
     run.add_argument("--robot", metavar="PATH.urdf", default=None, help="another serial arm (default: the FANUC)")

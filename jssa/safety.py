@@ -457,7 +457,6 @@ class JSSAFilter(SafetyFilter):
     """The jerk-based safe set algorithm: index (6), prediction (11), constraint (13), QP (14)."""
 
     name = "jssa"
-    _bound_at: tuple[np.ndarray, CriticalPair] | None = None
 
     def constraint_row(self, q, dq, ddq, pair: CriticalPair):
         """(L, S, phi, d-dot, d-ddot, delta) of one pair: the index (6) at x_k, Delta (11) and the
@@ -468,18 +467,15 @@ class JSSAFilter(SafetyFilter):
         d, d_dot, d_ddot = distance_derivatives(delta, r)
         phi = safety_index(d, d_dot, d_ddot, p)
         Delta = predicted_relative_state(pk.p, pk.v, pk.a, pk.drift, pair.agent_point, pair.agent_velocity, tau)
-        self._bound_at = (delta, pair)  # the row's relative state and pair, for `bound`
-        L, S = linearized_constraint(Delta, self.BC @ pk.J, p, r, self.bound(phi))
+        L, S = linearized_constraint(Delta, self.BC @ pk.J, p, r, self.bound(phi, delta, pair))
         return L, S, phi, d_dot, d_ddot, delta
 
-    def bound(self, phi: float) -> float:
-        """What phi(x_{k+1}) must not exceed: the switching rule of `index_bound`, for the row that
-        `constraint_row` is building (its relative state delta at x_k and its pair; outside a row,
-        the paper's rule)."""
+    def bound(self, phi: float, delta: np.ndarray, pair: CriticalPair) -> float:
+        """What phi(x_{k+1}) must not exceed for the row of `pair` (relative state delta (9,) at
+        x_k): the switching rule of `index_bound` with the credit and rate of the parameters."""
         p = self.params
-        if phi <= 0.0 or self._bound_at is None:
-            return index_bound(phi, p, self.tau)
-        delta, pair = self._bound_at
+        if phi <= 0.0:
+            return 0.0
         phi_h = None
         if p.credit == "robot":
             phi_h = index_after_human_step(delta, pair.agent_velocity, p, pair.radius_sum, self.tau)

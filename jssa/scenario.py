@@ -38,7 +38,7 @@ import numpy as np
 from .dynamics import TAU
 from .geometry import Obstacle
 from .human import HumanPose
-from .safety import InvalidParameter, check_lambdas
+from .safety import BOUND_CREDITS, BOUND_RATES, InvalidParameter, check_lambdas
 
 TASKS = ("home", "waypoints", "handover")
 ALGORITHMS = ("jssa", "ssa", "none", "ssm", "cbf")
@@ -198,10 +198,13 @@ def parse_scenario(data: dict, source: str = "<scenario>", joint_range=None) -> 
     (sc.path, sc.right_hand), sc.others = people[0], people[1:]
     if task == "handover" and sc.right_hand is None:
         r.fail(f"{tables[0][0]}.right_hand", "task 'handover' needs the right hand's path")
-    safety = r.table(data.get("safety", {}), "safety", {"algorithm", "lambda1", "lambda2", "d_min", "eta", "kappa", "host_delay"})
-    if "algorithm" in safety and safety["algorithm"] not in ALGORITHMS:
-        r.fail("safety.algorithm", f"unknown algorithm {safety['algorithm']!r} (expected one of: {', '.join(ALGORITHMS)})")
-    sc.safety = {k: (v if k == "algorithm" else r.number(v, f"safety.{k}", low=0.0)) for k, v in safety.items()}
+    safety = r.table(data.get("safety", {}), "safety",
+                     {"algorithm", "lambda1", "lambda2", "d_min", "eta", "kappa", "credit", "rate", "host_delay"})
+    choices = {"algorithm": ALGORITHMS, "credit": BOUND_CREDITS, "rate": BOUND_RATES}
+    for key, allowed in choices.items():
+        if key in safety and safety[key] not in allowed:
+            r.fail(f"safety.{key}", f"unknown {key} {safety[key]!r} (expected one of: {', '.join(allowed)})")
+    sc.safety = {k: (v if k in choices else r.number(v, f"safety.{k}", low=0.0)) for k, v in safety.items()}
     if "lambda1" in sc.safety or "lambda2" in sc.safety:
         try:
             check_lambdas(sc.safety.get("lambda1", 3.0), sc.safety.get("lambda2", 1.0))

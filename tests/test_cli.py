@@ -101,6 +101,16 @@ def test_main_options_reach_the_run(short_scenario, tmp_path):
     assert m["violation_ticks"] == want["violation_ticks"]
 
 
+def test_main_credit_and_rate_choose_the_switching_rule(short_scenario, tmp_path):
+    out = tmp_path / "m.json"
+    assert main(["run", str(short_scenario), "--credit", "all", "--rate", "fixed", "--json", str(out)]) == 0
+    m = json.loads(out.read_text())
+    assert (m["algorithm"], m["credit"], m["rate"]) == ("jssa", "all", "fixed")
+    want = run_scenario(load_scenario(short_scenario), "jssa", IndexParams(credit="all", rate="fixed")).metrics
+    assert m["min_distance"] == pytest.approx(want["min_distance"])
+    assert m["active_duration_s"] == pytest.approx(want["active_duration_s"])
+
+
 def test_main_algo_none_never_acts(short_scenario, tmp_path):
     out = tmp_path / "m.json"
     assert main(["run", str(short_scenario), "--algo", "none", "--json", str(out)]) == 0
