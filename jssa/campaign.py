@@ -120,7 +120,7 @@ def _run_episode(args) -> dict:
             "min_distance": m["min_distance"], "violation": failed, "collision": m["collision_ticks"] > 0,
             "ticks_at_jerk_bound": m["ticks_at_jerk_bound"], "max_jerk_ratio": m["max_jerk_ratio"],
             "max_velocity_ratio": m["max_velocity_ratio"], "max_acceleration_ratio": m["max_acceleration_ratio"],
-            "infeasible_ticks": m["infeasible_ticks"], "task_progress": m["task_progress"],
+            "min_joint_range_margin_deg": m["min_joint_range_margin_deg"], "infeasible_ticks": m["infeasible_ticks"], "task_progress": m["task_progress"],
             "final_joint_error_deg": m["final_joint_error_deg"], "ticks": m["ticks"],
             "compute_s": time.perf_counter() - t0, "scenario_file": str(path) if path else None, "why": why}
 
@@ -177,6 +177,7 @@ def summarise(rows: list[dict], algos) -> dict:
             "max_jerk_ratio": float(max(r["max_jerk_ratio"] for r in rs)),
             "max_velocity_ratio": float(max(r["max_velocity_ratio"] for r in rs)),
             "max_acceleration_ratio": float(max(r["max_acceleration_ratio"] for r in rs)),
+            "min_joint_range_margin_deg": float(min(r["min_joint_range_margin_deg"] for r in rs)),
             "infeasible_ticks": int(sum(r["infeasible_ticks"] for r in rs)),
             "task_progress_vs_none": float(np.mean(prog)) if prog else None,
             "compute_s_per_episode": float(np.mean([r["compute_s"] for r in rs])),
@@ -197,7 +198,8 @@ def campaign_markdown(result: dict) -> str:
             ("min_distance_p1", "min distance p1 (m)", "f"), ("min_distance_p5", "min distance p5 (m)", "f"),
             ("min_distance_median", "min distance median (m)", "f"), ("ticks_at_jerk_bound", "ticks at the jerk bound", "i"),
             ("max_jerk_ratio", "max jerk ratio", "f"), ("max_velocity_ratio", "max velocity ratio", "f"),
-            ("max_acceleration_ratio", "max acceleration ratio", "f"), ("infeasible_ticks", "infeasible ticks", "i"),
+            ("max_acceleration_ratio", "max acceleration ratio", "f"),
+            ("min_joint_range_margin_deg", "closest joint to its stop (deg)", "f"), ("infeasible_ticks", "infeasible ticks", "i"),
             ("task_progress_vs_none", "pick-and-place progress vs none", "f"),
             ("compute_s_per_episode", "compute per episode (s)", "f")]
     lines = [f"{cfg['episodes']} episodes, seed {cfg['seed']}, v_max {cfg['v_max']:g} m/s, d_min {cfg['d_min']:g} m", "",

@@ -6,7 +6,7 @@
     jssa sweep SCENARIO --lambda1 6 7 8 --lambda2 6 7 8 [--json PATH] [--markdown PATH]
     jssa compare SCENARIO --algos jssa ssa none [--png DIR] [--json PATH] [--markdown PATH]
     jssa bench [--steps N] [--tau S] [--json PATH]
-    jssa campaign --episodes N --algos jssa ssa none [--workers K] [--seed S] [--vmax V] [--json PATH]
+    jssa campaign --episodes N --algos jssa ssa none [--workers K] [--seed S] [--vmax V] [--constraints single|all] [--json PATH]
     jssa verify-index [--lambda1 F --lambda2 F] [--samples N] [--grid] [--json PATH]
     jssa report [--out docs]
 """
@@ -138,7 +138,8 @@ def _campaign(args) -> int:
     if args.episodes < 1 or not (args.vmax > 0):
         print("jssa: error: --episodes must be >= 1 and --vmax > 0", file=sys.stderr)
         return EXIT_USAGE
-    cfg = CampaignConfig(episodes=args.episodes, seed=args.seed, v_max=args.vmax, d_min=args.dmin)
+    cfg = CampaignConfig(episodes=args.episodes, seed=args.seed, v_max=args.vmax, d_min=args.dmin,
+                         constraints=args.constraints)
     try:
         result = run_campaign(cfg, args.algos, workers=args.workers, out_dir=args.out, dask_address=args.dask)
     except RuntimeError as e:
@@ -251,6 +252,8 @@ def build_parser() -> argparse.ArgumentParser:
     ca.add_argument("--seed", type=int, default=0)
     ca.add_argument("--vmax", type=float, default=1.0, help="fastest walk in m/s (ISO 13855: 1.6)")
     ca.add_argument("--dmin", type=float, default=0.05)
+    ca.add_argument("--constraints", choices=("single", "all"), default="single",
+                    help="jssa: the critical pair only (the paper) or a QP row for every pair nearby")
     ca.add_argument("--out", default="recordings/campaign", help="where failing episodes are written as scenarios")
     ca.add_argument("--dask", metavar="ADDRESS", default=None, help="run on an existing Dask cluster (tcp://host:8786)")
     ca.add_argument("--json", metavar="PATH", default=None)

@@ -47,3 +47,13 @@ def test_the_campaign_runs_on_a_dask_cluster_with_the_same_results(tmp_path):
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
         remote = run_campaign(cfg, ["none"], out_dir=None, progress=False, dask_address=cluster.scheduler_address)
     assert [r["min_distance"] for r in remote["episodes"]] == [r["min_distance"] for r in local["episodes"]]
+
+
+@pytest.mark.parametrize("constraints", ["single", "all"])
+def test_no_campaign_episode_puts_a_joint_beyond_its_range_or_speed(constraints):
+    cfg = CampaignConfig(episodes=4, seed=2, v_max=1.6, constraints=constraints)
+    result = run_campaign(cfg, ["jssa"], workers=1, out_dir=None, progress=False)
+    s = result["summary"]["jssa"]
+    assert s["min_joint_range_margin_deg"] > 0.0
+    assert s["max_velocity_ratio"] <= 1.0 and s["max_acceleration_ratio"] <= 1.0 + 1e-9
+    assert all(r["min_joint_range_margin_deg"] > 0.0 for r in result["episodes"])
