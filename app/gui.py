@@ -249,7 +249,8 @@ def status_markdown(app: "DemoApp") -> str:
         ("refused input", app.people.count_summary()),
         ("robot", app.robot_label),
         ("applied", f"{app.algorithm}, lambda1 {app.params.lambda1:g}, lambda2 {app.params.lambda2:g}, "
-                    f"d_min {app.params.d_min:g}, task {TASK_LABEL.get(app.task, app.task)}"),
+                    f"d_min {app.params.d_min:g}, task {TASK_LABEL.get(app.task, app.task)}"
+                    + (", every nearby pair" if app.config.constraints == "all" and app.algorithm == "jssa" else "")),
         ("ticks", f"{st.ticks}"),
     ]
     if rec is not None and rec.planner_error:

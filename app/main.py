@@ -45,6 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--recordings", metavar="DIR", default="recordings",
                    help="where recordings go (default ./recordings)")
     p.add_argument("--algo", choices=ALGORITHMS, default="jssa", help="safety filter at start (default jssa)")
+    p.add_argument("--constraints", choices=("single", "all"), default="single",
+                   help="jssa guards the critical pair only (the paper, default) or every pair within 0.5 m")
     p.add_argument("--robot", metavar="PATH.urdf", default=None,
                    help="another serial arm (default: the FANUC), as in `jssa run --robot`")
     p.add_argument("--capsules", metavar="FILE", default=None,
@@ -137,7 +139,8 @@ def main(argv: list[str] | None = None) -> int:
     config = DemoConfig(host=args.host, port=args.port, rerun_port=args.rerun_port,
                         rerun_grpc_port=args.rerun_grpc_port, rerun=not args.no_rerun, scenario=args.scenario,
                         record=args.record, recordings_dir=Path(args.recordings), algorithm=args.algo,
-                        robot=args.robot, capsules=args.capsules, limits=args.limits)
+                        robot=args.robot, capsules=args.capsules, limits=args.limits,
+                        constraints=args.constraints)
     stop = threading.Event()
 
     def on_signal(signum, frame):  # noqa: ARG001

@@ -58,6 +58,7 @@ class DemoConfig:
     robot: str | None = None          # another arm: its URDF (default: the FANUC)
     capsules: str | None = None       # its capsules (TOML [[capsules]]); default: fitted
     limits: str | None = None         # its acceleration and jerk limits (TOML, deg)
+    constraints: str = "single"       # jssa: the critical pair only (the paper) | all: every pair nearby
 
 
 def is_loopback(host: str) -> bool:
@@ -162,7 +163,8 @@ class DemoApp:
 
     def _build(self, scenario: Scenario, algorithm: str, params: IndexParams) -> Controller:
         """A controller for the scenario's cell and people, on its own model of the demo's arm."""
-        return build_controller(scenario, algorithm, params, robot=self.robot_spec.load())
+        return build_controller(scenario, algorithm, params, robot=self.robot_spec.load(),
+                                constraints=self.config.constraints)
 
     def _rerun_robot(self) -> RobotModel:
         """The arm for the rerun publisher. jssa.recording.log_static_scene styles the series of

@@ -148,11 +148,13 @@ class World:
         return np.asarray(self.home_deg if sd is None else sd, dtype=float)
 
 
-def build_controller(scenario: Scenario, algorithm: str, params: IndexParams, robot: RobotModel | None = None) -> Controller:
-    """A controller for the scenario's cell and people. Each controller gets its own RobotModel
-    (its own pinocchio Data), so a build in a GUI thread never touches the running controller's model."""
+def build_controller(scenario: Scenario, algorithm: str, params: IndexParams, robot: RobotModel | None = None,
+                     constraints: str = "single") -> Controller:
+    """A controller for the scenario's cell and people (`constraints`: jssa guards the critical
+    pair only, or every nearby pair). Each controller gets its own RobotModel (its own pinocchio
+    Data), so a build in a GUI thread never touches the running controller's model."""
     return controller_for(scenario, robot or RobotModel(), algorithm, params,
-                          host_delay=scenario.safety.get("host_delay", 0.1))
+                          host_delay=scenario.safety.get("host_delay", 0.1), constraints=constraints)
 
 
 def give_task(controller: Controller, task: str, pick_place: PickPlace | None) -> None:

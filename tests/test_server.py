@@ -433,16 +433,19 @@ def test_play_scenario_then_drag_takes_over_and_tasks(demo):
 
 
 # ---- a second person ------------------------------------------------------------------------
-def test_second_person_added_guarded_named_in_the_critical_pair_and_removed(tmp_path):
+@pytest.mark.parametrize("constraints", ["single", "all"])
+def test_second_person_added_guarded_named_in_the_critical_pair_and_removed(tmp_path, constraints):
     """Add a person: their avatar and gizmos appear, bad input on them is refused as for the
     first; walking them up to the arm (the first stays 2 m away) makes the filter act with
     person 2 (agents 11..16) in the critical pair and every tick >= d_min; removing them goes
-    back to one person. (A server of its own: the empty cell, whatever the other tests played.)"""
-    demo = Demo(tmp_path, "--no-rerun").start()
+    back to one person. With --constraints all, every nearby pair of both people is guarded.
+    (A server of its own: the empty cell, whatever the other tests played.)"""
+    demo = Demo(tmp_path, "--no-rerun", "--constraints", constraints).start()
 
     async def session():
         c = await client(demo)
         await reset(c)
+        assert c.status()["applied"].endswith("every nearby pair") == (constraints == "all")
         assert c.status()["people"] == "1" and "human 2" not in c.status()
         await c.click("Add person")
         await c.wait_for(lambda: c.status()["people"].startswith("2") and "/gizmo/body2" in c.scene_nodes, 10)
