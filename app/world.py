@@ -121,9 +121,7 @@ class PickPlace:
 def safety_params(scenario: Scenario, fallback: IndexParams) -> tuple[str | None, IndexParams]:
     """The scenario's [safety] table over `fallback`: every key that is a field of IndexParams
     (raises InvalidParameter for bad values)."""
-    names = {f.name for f in dataclasses.fields(IndexParams)}
-    params = dataclasses.replace(fallback, **{k: float(v) for k, v in scenario.safety.items() if k in names})
-    return scenario.safety.get("algorithm"), params
+    return scenario.safety.get("algorithm"), scenario.index_params(fallback)
 
 
 @dataclass

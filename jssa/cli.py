@@ -42,17 +42,9 @@ def _run(args) -> int:
     robot = _robot(args)
     sc = load_scenario(args.scenario, None if robot is None else
                        (np.degrees(robot.limits.lower), np.degrees(robot.limits.upper)))
-    s = sc.safety
-    algo = args.algo or s.get("algorithm", "jssa")
-    params = IndexParams(
-        d_min=args.dmin if args.dmin is not None else s.get("d_min", 0.05),
-        lambda1=args.lambda1 if args.lambda1 is not None else s.get("lambda1", 3.0),
-        lambda2=args.lambda2 if args.lambda2 is not None else s.get("lambda2", 1.0),
-        eta=args.eta if args.eta is not None else s.get("eta", IndexParams.eta),
-        kappa=args.kappa if args.kappa is not None else s.get("kappa", IndexParams.kappa),
-        credit=args.credit or s.get("credit", IndexParams.credit),
-        rate=args.rate or s.get("rate", IndexParams.rate),
-    )
+    algo = args.algo or sc.safety.get("algorithm", "jssa")
+    params = sc.index_params(d_min=args.dmin, lambda1=args.lambda1, lambda2=args.lambda2, eta=args.eta,
+                             kappa=args.kappa, credit=args.credit, rate=args.rate)
     from .simulation import run_scenario
 
     result = run_scenario(sc, algo, params, record=args.record, constraints=args.constraints, robot=robot)

@@ -26,6 +26,7 @@ wrong, in one line (`ScenarioError`).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import tomllib
@@ -38,7 +39,7 @@ import numpy as np
 from .dynamics import TAU
 from .geometry import Obstacle
 from .human import HumanPose
-from .safety import BOUND_CREDITS, BOUND_RATES, InvalidParameter, check_lambdas
+from .safety import BOUND_CREDITS, BOUND_RATES, IndexParams, InvalidParameter, check_lambdas
 
 TASKS = ("home", "waypoints", "handover")
 ALGORITHMS = ("jssa", "ssa", "none", "ssm", "cbf")
@@ -77,6 +78,14 @@ class Scenario:
     def people(self) -> int:
         return 1 + len(self.others)
 
+    def index_params(self, base: IndexParams | None = None, **given) -> IndexParams:
+        """The index parameters: `given` (those not None) over the [safety] table over `base`
+        (default: the library's defaults). Raises InvalidParameter for a bad value."""
+        names = {f.name for f in dataclasses.fields(IndexParams)}
+        values = {k: v for k, v in self.safety.items() if k in names}
+        values.update({k: v for k, v in given.items() if v is not None})
+        return dataclasses.replace(base or IndexParams(), **values)
+
     def human_pose(self, t: float) -> HumanPose:
         """The (first) person at time t (s): linear interpolation of the path, held after its ends."""
         return pose_at(self.path, self.right_hand, t)
@@ -84,6 +93,21 @@ class Scenario:
     def human_poses(self, t: float) -> list[HumanPose]:
         """Every person at time t (s)."""
         return [self.human_pose(t)] + [pose_at(path, hand, t) for path, hand in self.others]
+
+    def pose_track(self, times: np.ndarray) -> list:
+        """What `human_pose` (one person) or `human_poses` (several) gives at each of the times (s)."""
+        tracks = [poses_at(self.path, self.right_hand, times)] + [poses_at(p, h, times) for p, h in self.others]
+        return tracks[0] if self.people == 1 else [list(ps) for ps in zip(*tracks)]
+
+
+def poses_at(path: np.ndarray, hand: np.ndarray | None, times: np.ndarray) -> list[HumanPose]:
+    """`pose_at` for many times (s) at once: one interpolation per column instead of per tick."""
+    x, y = np.interp(times, path[:, 0], path[:, 1]).tolist(), np.interp(times, path[:, 0], path[:, 2]).tolist()
+    yaw = np.interp(times, path[:, 0], np.unwrap(path[:, 3])).tolist()
+    if hand is None:
+        return [HumanPose(*p) for p in zip(x, y, yaw)]
+    h = np.stack([np.interp(times, hand[:, 0], hand[:, i]) for i in (1, 2, 3)], axis=1)
+    return [HumanPose(*p, hk) for p, hk in zip(zip(x, y, yaw), h)]
 
 
 def pose_at(path: np.ndarray, hand: np.ndarray | None, t: float) -> HumanPose:

@@ -87,20 +87,18 @@ def run_scenario(scenario: Scenario, algorithm: str = "jssa", params: IndexParam
     robot = robot or RobotModel()
     s = scenario.safety
     if params is None:
-        params = IndexParams(d_min=s.get("d_min", 0.05), lambda1=s.get("lambda1", 3.0),
-                             lambda2=s.get("lambda2", 1.0), eta=s.get("eta", IndexParams.eta),
-                             kappa=s.get("kappa", IndexParams.kappa))
+        params = scenario.index_params()
     host_delay = s.get("host_delay", 0.1) if host_delay is None else host_delay
     ctrl = controller_for(scenario, robot, algorithm, params, tau, host_delay, constraints)
     ticks = int(round(scenario.duration / tau))
     log = RunLog(ticks, robot.nq, scene=record is not None, people=scenario.people)
-    pose_at = scenario.human_pose if scenario.people == 1 else scenario.human_poses
+    poses = scenario.pose_track(np.arange(ticks) * tau)
     if record is not None:
         log.robot_segments = np.zeros((ticks, len(robot.capsules), 2, 3))
     goal = ctrl.start.copy()
     wall0 = time.perf_counter()
     for i in range(ticks):
-        tick = ctrl.step(pose_at(i * tau))
+        tick = ctrl.step(poses[i])
         log.store(i, tick)
         if ctrl.buffer.plan.goals:
             goal = ctrl.buffer.plan.goals[-1]

@@ -229,3 +229,35 @@ def test_dump_scenario_escapes_the_name(write_scenario):
     assert sc.name == 'the "big" \\\\ one'
     back = load_scenario(write_scenario(dump_scenario(sc), "back.toml"))
     assert back.name == sc.name
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_pose_track_is_the_pose_at_every_time(name):
+    sc = load_scenario(name)
+    times = np.linspace(-0.5, sc.duration + 0.5, 97)
+    for t, pose in zip(times, sc.pose_track(times)):
+        want = sc.human_pose(t)
+        assert (pose.x, pose.y, pose.yaw) == pytest.approx((want.x, want.y, want.yaw), abs=1e-12)
+        assert (pose.right_hand is None) == (want.right_hand is None)
+        if want.right_hand is not None:
+            np.testing.assert_allclose(pose.right_hand, want.right_hand, atol=1e-12)
+
+
+def test_pose_track_of_several_people_lists_every_person_per_time():
+    two = BASE.replace("[human]\n", "[[humans]]\n") + "[[humans]]\npath = [[0, 3, 1, 3.14], [2, 1, 1, 3.14]]\n"
+    sc = parse_scenario(tomllib.loads(two))
+    assert sc.people == 2
+    times = np.array([0.0, 1.0, 2.0])
+    track = sc.pose_track(times)
+    assert len(track) == 3 and all(len(people) == sc.people for people in track)
+    for t, people in zip(times, track):
+        for pose, want in zip(people, sc.human_poses(t)):
+            assert (pose.x, pose.y, pose.yaw) == pytest.approx((want.x, want.y, want.yaw))
+
+
+def test_index_params_are_the_given_values_over_the_safety_table_over_the_defaults():
+    sc = parse_scenario(tomllib.loads(BASE + '[safety]\nlambda1 = 6\ncredit = "all"\nrate = "fixed"\nhost_delay = 0.2\n'))
+    p = sc.index_params()
+    assert (p.lambda1, p.lambda2, p.credit, p.rate, p.d_min) == (6.0, 1.0, "all", "fixed", 0.05)
+    p = sc.index_params(lambda1=4.0, credit=None, d_min=0.1)
+    assert (p.lambda1, p.credit, p.d_min) == (4.0, "all", 0.1)
