@@ -8,7 +8,7 @@ times) once without a profiler (the reference: mean tick in us) and once under c
 prints, per step in microseconds, the functions with the most self time and the cumulative time
 of the parts of a step. cProfile adds a fixed cost to every Python call, so its per-step times
 are larger than the unprofiled ones; the scale factor is printed, and the shares are what
-matters. With --pyinstrument (pip install pyinstrument; not a project dependency), a sampling
+matters. With --pyinstrument (the bench extra: pip install -e ".[bench]"), a sampling
 profile of the same ticks is printed as well, which does not slow calls down.
 """
 
