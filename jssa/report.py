@@ -58,13 +58,28 @@ def make_report(out: Path | str = "docs", feasibility_samples: int = 2000, worke
         default = verify_index(None, IndexParams(), feasibility_samples, 0)
         results["feasibility"] = {"lambda1": grid_l1, "lambda2": grid_l2, "samples": feasibility_samples,
                                   "violation_share": [[None if np.isnan(v) else float(v) for v in row] for row in shares],
-                                  "default": {k: v for k, v in default.items() if isinstance(v, (int, float, str))}}
+                                  "default": {k: v for k, v in default.items() if isinstance(v, (int, float, str))},
+                                  "certified_line": certified_line()}
     except ImportError:
         results["feasibility"] = None
     results["figures"] = {k: str(Path(v).relative_to(out)) for k, v in figures.items()}
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     (out / "results.md").write_text(render(results))
     return results
+
+
+def certified_line(draws: int = 8192, seed: int = 9) -> dict:
+    """The sufficient condition for an arm nearly at rest (2 % of its speed and acceleration
+    limits, jerk gain >= 20 m/s^3) as the line lambda2 >= intercept + slope lambda1 (s^2, s):
+    lambda2 (g_min - K) >= W c + lambda1 A, read off the condition's constants."""
+    from .feasibility import Workspace, sufficient_condition
+
+    ws = Workspace(speed_fraction=0.02, acc_fraction=0.02, min_gain=20.0)
+    lambda1 = 8.0
+    _, _, det = sufficient_condition(None, IndexParams(lambda1=lambda1, lambda2=8.0), draws=draws, seed=seed, workspace=ws)
+    slope = det["A_point_acceleration"] / (det["g_min"] - det["K_uncontrolled"])
+    return {"intercept": float(det["lambda2_required"] - slope * lambda1), "slope": float(slope),
+            "draws": draws, "seed": seed}
 
 
 def render(results: dict) -> str:
@@ -117,6 +132,7 @@ def render(results: dict) -> str:
     md += ["## The feasibility condition (7)", ""]
     if feas:
         l1s, l2s, share = feas["lambda1"], feas["lambda2"], feas["violation_share"]
+        line = feas["certified_line"]
         md += ["Share of sampled boundary states (phi = 0) where no admissible jerk gives phi-dot <= 0:", "",
                "| lambda2 \\ lambda1 | " + " | ".join(f"{v:g}" for v in l1s) + " |", "|---|" + "---|" * len(l1s)]
         for j, l2 in enumerate(l2s):
@@ -132,8 +148,9 @@ def render(results: dict) -> str:
                "already moves fast and the jerk drift of its own motion outweighs what the jerk bound can "
                "undo, and points that can barely move along the normal. At half the limits (the planner's "
                "speed scale) the share falls to a few percent (`jssa verify-index --speed-fraction 0.5 "
-               "--acc-fraction 0.5`). The sufficient condition in the README certifies lambda2 >= 2.42 + 0.091 "
-               "lambda1 for an arm nearly at rest."]
+               "--acc-fraction 0.5`). The sufficient condition in the README certifies lambda2 >= "
+               f"{line['intercept']:.2f} + {line['slope']:.3f} lambda1 for an arm nearly at rest "
+               f"({line['draws']} draws, seed {line['seed']})."]
         md.append("")
     else:
         md += ["(not computed: `jssa.feasibility` is not available in this build)", ""]

@@ -32,6 +32,9 @@ def test_the_numbers_in_results_md_are_those_of_the_json(report):
     by = {r["algorithm"]: r for r in results["comparison"]}
     assert f"SSA {by['ssa']['min_distance']:.3f} m, active {by['ssa']['active_duration_s']:.3f} s" in md
     assert f"JSSA {by['jssa']['min_distance']:.3f} m" in md
+    line = results["feasibility"]["certified_line"]
+    assert f"certifies lambda2 >= {line['intercept']:.2f} + {line['slope']:.3f} lambda1" in md
+    assert 0 < line["slope"] and line["intercept"] + 3.0 * line["slope"] > 1.0  # the paper's (3, 1) is not certified
     share = results["feasibility"]["violation_share"]
     for row in share:
         for v in row:
