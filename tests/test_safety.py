@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from conftest import random_robot_state
 from helpers import RANDOM_STATE, assert_valid_output, pair_for, state_from_units
 from jssa.dynamics import TAU, cartesian_transition, step_joints
-from jssa.human import HumanPose
+from jssa.human import HumanPose, human_capsules
 from jssa.safety import (
     FILTERS, FilterOutput, IndexParams, InvalidParameter, JSSAFilter, NoFilter, SafeControlQP, SSAFilter,
     admissible_jerk, check_lambdas, closing_time, distance_derivatives, index_after_human_step, index_bound,
@@ -688,3 +688,44 @@ def _filters(robot):
     if not _FILTER_CACHE:
         _FILTER_CACHE.update({n: make_filter(n, robot, IndexParams(), TAU) for n in ("jssa", "ssa")})
     return _FILTER_CACHE
+
+
+# ---- degenerate geometry: every filter gives a finite command inside U ---------------------------
+def _degenerate_cases(robot):
+    """(name, q, HumanPose, person velocity m/s) of the geometry that breaks naive code: the
+    person inside the base (whose Jacobian is zero), the hand on the tool tip (d < 0, the
+    witness points coincide), a wrist singularity (J5 = 0) with the hand at the flange, the arm
+    at its joint stops with the person against the upper arm, and a person closing at 5 m/s."""
+    lim = robot.limits
+    wrist = robot.home.copy()
+    wrist[4] = 0.0
+    stops = np.where(np.arange(6) % 2 == 0, lim.upper, lim.lower) - np.radians(0.2) * np.sign(
+        np.where(np.arange(6) % 2 == 0, 1.0, -1.0))
+    tool = robot.tool_position(robot.home)
+    flange = robot.tool_position(wrist)
+    return [
+        ("inside the base", robot.home, HumanPose(0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+        ("hand on the tool", robot.home, HumanPose(tool[0] + 0.45, tool[1], np.pi, tool.copy()), (-1.0, 0.0, 0.0)),
+        ("wrist singularity", wrist, HumanPose(flange[0] + 0.4, flange[1], np.pi, flange.copy()), (-1.0, 0.0, 0.0)),
+        ("at the joint stops", stops, HumanPose(0.25, 0.0, np.pi), (-1.0, 0.0, 0.0)),
+        ("closing at 5 m/s", robot.home, HumanPose(0.7, 0.0, np.pi), (-5.0, 0.0, 0.0)),
+    ]
+
+
+@pytest.mark.parametrize("algo", ["jssa", "jssa-all", "ssa", "cbf", "ssm"])
+def test_every_filter_gives_a_finite_command_inside_u_on_degenerate_geometry(robot, shape, distance_model, rng, algo):
+    from jssa.multi import MultiJSSAFilter
+
+    f = MultiJSSAFilter(robot, IndexParams(), TAU) if algo == "jssa-all" else make_filter(algo, robot, IndexParams(), TAU)
+    for name, q, pose, v in _degenerate_cases(robot):
+        for dq, ddq in ((np.zeros(6), np.zeros(6)), moving_state_near_home(rng, robot)[1:]):
+            pair = pair_for(robot, distance_model, shape, q, pose, v)
+            u_nom = rng.uniform(-2.0, 2.0, 6) * robot.limits.jerk
+            if algo == "jssa-all":
+                vel = np.zeros((6, 2, 3))
+                vel[...] = v
+                others = distance_model.nearby_pairs(human_capsules(pose, shape), vel, 0.5)
+                out = f(q, dq, ddq, u_nom, pair, others)
+            else:
+                out = f(q, dq, ddq, u_nom, pair)
+            assert_valid_output(out, q, dq, ddq, robot.limits)
