@@ -13,6 +13,7 @@ Entities (the paper's Fig. 6 plots, plus the 3D scene):
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -197,7 +198,10 @@ def read_scalars(path: Path | str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     from rerun.chunk import RrdReader
 
     found: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
-    for chunk in RrdReader(str(path)).stream().to_chunks():
+    with warnings.catch_warnings():  # the demo writes without the footer (app/streaming.py): a scan is expected
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        reader = RrdReader(str(path))
+    for chunk in reader.stream().to_chunks():
         batch = chunk.to_record_batch()
         names = batch.schema.names
         col = next((n for n in names if n.endswith("Scalars:scalars")), None)
