@@ -168,8 +168,8 @@ class ControlLoop:
         return fut
 
     # ---- commands (run on the control thread through `submit`) -------------------------------
-    def set_safety(self, algorithm: str, params: IndexParams) -> None:
-        self.controller.set_algorithm(algorithm, params)
+    def set_safety(self, algorithm: str, params: IndexParams, constraints: str | None = None) -> None:
+        self.controller.set_algorithm(algorithm, params, constraints)
 
     def set_task(self, task: str, give: Callable[[Controller, str], None]) -> None:
         give(self.controller, task)

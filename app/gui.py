@@ -17,7 +17,7 @@ from jssa.human import HUMAN_CAPSULE_NAMES
 
 from .control import fmt_ms
 from .inputs import MAX_PEOPLE
-from .world import ALGORITHMS, TASK_LABEL, shipped_scenarios
+from .world import ALGORITHMS, GUARD_LABEL, TASK_LABEL, shipped_scenarios
 
 if TYPE_CHECKING:  # pragma: no cover
     from .server import DemoApp
@@ -50,6 +50,8 @@ class DemoGui:
             self.lambda2 = gui.add_number("lambda2 (s^2)", p.lambda2, step=0.1,
                                           hint="coefficient of d-ddot; 1 + lambda1 s + lambda2 s^2 needs negative real roots")
             self.d_min = gui.add_number("d_min (m)", p.d_min, step=0.01, hint="safety margin (m)")
+            self.guard = gui.add_dropdown("jssa guards", tuple(GUARD_LABEL.values()), initial_value=GUARD_LABEL[app.constraints],
+                                          hint="the paper's single critical pair, or a QP row for every pair within 0.5 m")
             self.safety_msg = gui.add_markdown("")
         with gui.add_folder("Task"):
             self.task = gui.add_dropdown("task", app.task_labels, initial_value=TASK_LABEL.get(app.task, "home"))
@@ -73,6 +75,7 @@ class DemoGui:
         self.lambda1.on_update(self._on_safety)
         self.lambda2.on_update(self._on_safety)
         self.d_min.on_update(self._on_safety)
+        self.guard.on_update(self._on_safety)
         self.task.on_update(self._on_task)
         self.add_person.on_click(self._on_add_person)
         self.remove_person.on_click(self._on_remove_person)
@@ -89,8 +92,11 @@ class DemoGui:
             return
         target = event.target
         key = {id(self.algorithm): "algorithm", id(self.lambda1): "lambda1", id(self.lambda2): "lambda2",
-               id(self.d_min): "d_min"}[id(target)]
-        ok, message = await self.app.change_safety(key, target.value)
+               id(self.d_min): "d_min", id(self.guard): "constraints"}[id(target)]
+        value = target.value
+        if key == "constraints":  # the label a browser shows -> single | all (anything else is refused)
+            value = {label: c for c, label in GUARD_LABEL.items()}.get(value, value)
+        ok, message = await self.app.change_safety(key, value)
         self.safety_msg.content = message
         if not ok:
             self.show_safety()  # put the refused widget back to the applied value
@@ -155,6 +161,7 @@ class DemoGui:
         self.lambda1.value = float(app.params.lambda1)
         self.lambda2.value = float(app.params.lambda2)
         self.d_min.value = float(app.params.d_min)
+        self.guard.value = GUARD_LABEL[app.constraints]
 
     def show_people(self) -> None:
         """Enable Add / Remove person as the number of people allows."""
@@ -250,7 +257,7 @@ def status_markdown(app: "DemoApp") -> str:
         ("robot", app.robot_label),
         ("applied", f"{app.algorithm}, lambda1 {app.params.lambda1:g}, lambda2 {app.params.lambda2:g}, "
                     f"d_min {app.params.d_min:g}, task {TASK_LABEL.get(app.task, app.task)}"
-                    + (", every nearby pair" if app.config.constraints == "all" and app.algorithm == "jssa" else "")),
+                    + (", every nearby pair" if app.constraints == "all" and app.algorithm == "jssa" else "")),
         ("ticks", f"{st.ticks}"),
     ]
     if rec is not None and rec.planner_error:

@@ -45,8 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--recordings", metavar="DIR", default="recordings",
                    help="where recordings go (default ./recordings)")
     p.add_argument("--algo", choices=ALGORITHMS, default="jssa", help="safety filter at start (default jssa)")
-    p.add_argument("--constraints", choices=("single", "all"), default="single",
-                   help="jssa guards the critical pair only (the paper, default) or every pair within 0.5 m")
+    p.add_argument("--constraints", choices=("single", "all"), default=None,
+                   help="jssa guards the critical pair only (the paper; the default unless the scenario's "
+                        "[safety] says constraints = \"all\") or every pair within 0.5 m")
     p.add_argument("--robot", metavar="PATH.urdf", default=None,
                    help="another serial arm (default: the FANUC), as in `jssa run --robot`")
     p.add_argument("--capsules", metavar="FILE", default=None,

@@ -34,7 +34,7 @@ from .gui import DemoGui
 from .inputs import MAX_PEOPLE, HumanInput, People
 from .scene import Avatar, ScenePusher, SceneView
 from .streaming import LiveStream, PortTaken, Publisher, RecordingInfo, check_port_free, display_host
-from .world import (ALGORITHMS, D_MIN_LIMIT, TASKS, PickPlace, RobotSpec, World, build_controller,
+from .world import (ALGORITHMS, CONSTRAINTS, D_MIN_LIMIT, TASKS, PickPlace, RobotSpec, World, build_controller,
                     default_scenario, give_task, load_cell, newcomer_spot, safety_params, with_people)
 
 SWAP_TIMEOUT = 10.0
@@ -58,7 +58,8 @@ class DemoConfig:
     robot: str | None = None          # another arm: its URDF (default: the FANUC)
     capsules: str | None = None       # its capsules (TOML [[capsules]]); default: fitted
     limits: str | None = None         # its acceleration and jerk limits (TOML, deg)
-    constraints: str = "single"       # jssa: the critical pair only (the paper) | all: every pair nearby
+    constraints: str | None = None    # jssa: single (the critical pair, the paper) | all (every pair nearby);
+                                      # None: the scenario's [safety] constraints, else single
 
 
 def is_loopback(host: str) -> bool:
@@ -96,6 +97,10 @@ class DemoApp:
         algo_override, params = safety_params(scenario, IndexParams())
         self.algorithm = algo_override or cfg.algorithm
         self.params = params
+        constraints = cfg.constraints or scenario.safety.get("constraints", "single")
+        if constraints not in CONSTRAINTS:
+            raise InvalidParameter(f"constraints = {constraints!r}: choose one of {', '.join(CONSTRAINTS)}")
+        self.constraints = constraints  # what jssa guards: the critical pair only, or every nearby pair
         self.pick_place = None if self.robot_spec.custom else PickPlace.load()
         self.task_labels = tuple(k for k, v in TASKS.items() if v != "waypoints" or self.pick_place is not None)
         self.robot_label = (FANUC_LABEL if not self.robot_spec.custom else
@@ -161,10 +166,10 @@ class DemoApp:
         return World(scenario, generation, task=scenario.task, obstacles=list(scenario.obstacles),
                      home_deg=np.degrees(self.robot.home))
 
-    def _build(self, scenario: Scenario, algorithm: str, params: IndexParams) -> Controller:
+    def _build(self, scenario: Scenario, algorithm: str, params: IndexParams, constraints: str | None = None) -> Controller:
         """A controller for the scenario's cell and people, on its own model of the demo's arm."""
         return build_controller(scenario, algorithm, params, robot=self.robot_spec.load(),
-                                constraints=self.config.constraints)
+                                constraints=constraints or self.constraints)
 
     def _rerun_robot(self) -> RobotModel:
         """The arm for the rerun publisher. jssa.recording.log_static_scene styles the series of
@@ -266,15 +271,19 @@ class DemoApp:
         """One GUI field changed: the applied settings with that one value replaced."""
         async with self.gui_lock:
             p = self.params
-            values = {"algorithm": self.algorithm, "lambda1": p.lambda1, "lambda2": p.lambda2, "d_min": p.d_min}
+            values = {"algorithm": self.algorithm, "lambda1": p.lambda1, "lambda2": p.lambda2, "d_min": p.d_min,
+                      "constraints": self.constraints}
             values[key] = value
             return await self.apply_safety(**values)
 
-    async def apply_safety(self, algorithm, lambda1, lambda2, d_min) -> tuple[bool, str]:
-        """Validate and apply the safety filter's settings; invalid ones are refused with the
-        reason and change nothing."""
+    async def apply_safety(self, algorithm, lambda1, lambda2, d_min, constraints=None) -> tuple[bool, str]:
+        """Validate and apply the safety filter's settings (`constraints`: single | all, what
+        jssa guards; None keeps it); invalid ones are refused with the reason and change nothing."""
+        constraints = self.constraints if constraints is None else constraints
         if algorithm not in ALGORITHMS:
             return False, f"refused: unknown algorithm {algorithm!r} (choose one of {', '.join(ALGORITHMS)})"
+        if constraints not in CONSTRAINTS:
+            return False, f"refused: unknown guard {constraints!r} (choose one of {', '.join(CONSTRAINTS)})"
         for name, v in (("lambda1", lambda1), ("lambda2", lambda2), ("d_min", d_min)):
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 return False, f"refused: {name} must be a number, got {v!r}"
@@ -286,12 +295,12 @@ class DemoApp:
         except InvalidParameter as e:
             return False, f"refused: {e}"
         try:
-            await self._run(lambda loop: loop.set_safety(algorithm, params))
+            await self._run(lambda loop: loop.set_safety(algorithm, params, constraints))
         except Exception as e:  # noqa: BLE001
             return False, f"refused: {e}"
-        self.algorithm, self.params = algorithm, params
+        self.algorithm, self.params, self.constraints = algorithm, params, constraints
         return True, (f"applied: {algorithm}, lambda1 = {params.lambda1:g} s, lambda2 = {params.lambda2:g} s^2, "
-                      f"d_min = {params.d_min:g} m")
+                      f"d_min = {params.d_min:g} m" + (", every nearby pair" if constraints == "all" and algorithm == "jssa" else ""))
 
     async def set_task(self, label: str) -> tuple[bool, str]:
         task = TASKS.get(label) if label in self.task_labels else None
@@ -374,7 +383,8 @@ class DemoApp:
         except (ScenarioError, InvalidParameter) as e:
             return False, f"refused: {e}"
         algorithm = algo_override or self.algorithm
-        controller = await asyncio.to_thread(self._build, sc, algorithm, params)
+        constraints = sc.safety.get("constraints", self.constraints)
+        controller = await asyncio.to_thread(self._build, sc, algorithm, params, constraints)
         world = self._world(sc, self.world.generation + 1)
         starts = sc.human_poses(0.0)
 
@@ -391,6 +401,7 @@ class DemoApp:
         await self._run(swap)
         self._sync_avatars()
         self.world, self.algorithm, self.params, self.task = world, algorithm, params, sc.task
+        self.constraints = constraints
         self.waypoints_deg = list(sc.waypoints_deg) if sc.task == "waypoints" else []
         self.segment_time = sc.segment_time
         self.scene_view.set_obstacles(world.obstacles)
@@ -407,7 +418,8 @@ class DemoApp:
         return RecordingInfo(algorithm=self.algorithm, params=self.params, task=self.task,
                              start_deg=np.degrees(q), waypoints_deg=list(self.waypoints_deg),
                              segment_time=self.segment_time, obstacles=list(self.world.obstacles),
-                             host_delay=float(self.world.scenario.safety.get("host_delay", 0.1)))
+                             host_delay=float(self.world.scenario.safety.get("host_delay", 0.1)),
+                             constraints=self.constraints)
 
     async def start_recording(self) -> tuple[bool, str]:
         try:

@@ -238,6 +238,7 @@ class RecordingInfo:
     segment_time: float
     obstacles: list
     host_delay: float = 0.1
+    constraints: str = "single"   # what jssa guards: single | all
 
 
 @dataclass
@@ -476,7 +477,10 @@ def session_scenario_text(rc: Recording, path: np.ndarray, hand: np.ndarray | No
     info = rc.info
     p = info.params
     safety = {"algorithm": info.algorithm, "lambda1": float(p.lambda1), "lambda2": float(p.lambda2),
-              "d_min": float(p.d_min), "eta": float(p.eta), "kappa": float(p.kappa)}
+              "d_min": float(p.d_min), "eta": float(p.eta), "kappa": float(p.kappa), "credit": p.credit,
+              "rate": p.rate}
+    if info.constraints != "single":
+        safety["constraints"] = info.constraints
     if not math.isclose(info.host_delay, 0.1):
         safety["host_delay"] = float(info.host_delay)
     task = info.task if info.task in ("home", "waypoints", "handover") else "home"

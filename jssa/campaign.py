@@ -113,6 +113,8 @@ def _run_episode(args) -> dict:
     path = None
     if failed and out_dir:
         sc.safety = {"algorithm": algo, "d_min": cfg.d_min}
+        if algo == "jssa" and cfg.constraints != "single":
+            sc.safety["constraints"] = cfg.constraints
         path = Path(out_dir) / f"{sc.name}-{algo}.toml"
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(dump_scenario(sc))

@@ -199,8 +199,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--rate", choices=BOUND_RATES, default=None,
                      help="while phi > 0, how fast it must fall: closing (by the time d would reach d_min, "
                           "default) or fixed (eta and kappa only)")
-    run.add_argument("--constraints", choices=("single", "all"), default="single",
-                     help="single: the critical pair only (the paper); all: a QP row for every pair within 0.5 m")
+    run.add_argument("--constraints", choices=("single", "all"), default=None,
+                     help="single: the critical pair only (the paper); all: a QP row for every pair within 0.5 m "
+                          "(default: the scenario's [safety] constraints, else single)")
     run.add_argument("--robot", metavar="PATH.urdf", default=None, help="another serial arm (default: the FANUC)")
     run.add_argument("--capsules", metavar="FILE", default=None, help="its collision capsules (TOML [[capsules]]); default: fitted")
     run.add_argument("--limits", metavar="FILE", default=None, help="its acceleration and jerk limits (TOML, deg)")

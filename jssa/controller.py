@@ -85,19 +85,23 @@ class Controller:
         self.reset()
 
     # ---- configuration ------------------------------------------------------------------------
-    def set_algorithm(self, name: str, params: IndexParams | None = None) -> None:
-        """Swap the safety filter (a bad name or parameter raises and changes nothing)."""
+    def set_algorithm(self, name: str, params: IndexParams | None = None, constraints: str | None = None) -> None:
+        """Swap the safety filter, and with `constraints` (single | all) what jssa guards (a bad
+        name or parameter raises and changes nothing)."""
         params = params or self.config.params
-        new = self._make_filter(name, params)
+        constraints = constraints or self.config.constraints
+        new = self._make_filter(name, params, constraints)
         self.filter = new
         self.config.algorithm = name
         self.config.params = params
+        self.config.constraints = constraints
 
-    def _make_filter(self, name: str, params: IndexParams):
+    def _make_filter(self, name: str, params: IndexParams, constraints: str | None = None):
         cfg = self.config
-        if cfg.constraints not in ("single", "all"):
-            raise InvalidParameter(f"constraints = {cfg.constraints!r}: choose single or all")
-        if cfg.constraints == "all" and name == "jssa":
+        constraints = constraints or cfg.constraints
+        if constraints not in ("single", "all"):
+            raise InvalidParameter(f"constraints = {constraints!r}: choose single or all")
+        if constraints == "all" and name == "jssa":
             return MultiJSSAFilter(self.robot, params, cfg.tau, cfg.activation)
         return make_filter(name, self.robot, params, cfg.tau)
 

@@ -18,6 +18,7 @@ wrong, in one line (`ScenarioError`).
     lambda1 = 3.0
     lambda2 = 1.0
     d_min = 0.05
+    constraints = "single"              # single: the critical pair (the paper) | all: every pair nearby
     [[obstacles]]                       # optional, static
     type = "box"                        # box: center, size | capsule: a, b, radius
     center = [0.7, 0.0, 0.4]
@@ -223,8 +224,9 @@ def parse_scenario(data: dict, source: str = "<scenario>", joint_range=None) -> 
     if task == "handover" and sc.right_hand is None:
         r.fail(f"{tables[0][0]}.right_hand", "task 'handover' needs the right hand's path")
     safety = r.table(data.get("safety", {}), "safety",
-                     {"algorithm", "lambda1", "lambda2", "d_min", "eta", "kappa", "credit", "rate", "host_delay"})
-    choices = {"algorithm": ALGORITHMS, "credit": BOUND_CREDITS, "rate": BOUND_RATES}
+                     {"algorithm", "lambda1", "lambda2", "d_min", "eta", "kappa", "credit", "rate", "constraints",
+                      "host_delay"})
+    choices = {"algorithm": ALGORITHMS, "credit": BOUND_CREDITS, "rate": BOUND_RATES, "constraints": ("single", "all")}
     for key, allowed in choices.items():
         if key in safety and safety[key] not in allowed:
             r.fail(f"safety.{key}", f"unknown {key} {safety[key]!r} (expected one of: {', '.join(allowed)})")

@@ -81,14 +81,15 @@ def controller_for(scenario: Scenario, robot: RobotModel, algorithm: str, params
 
 def run_scenario(scenario: Scenario, algorithm: str = "jssa", params: IndexParams | None = None,
                  record: Path | str | None = None, robot: RobotModel | None = None,
-                 tau: float = TAU, host_delay: float | None = None, constraints: str = "single") -> RunResult:
-    """Run a scenario headless. Parameters not given come from the scenario's [safety] table,
-    then from the defaults."""
+                 tau: float = TAU, host_delay: float | None = None, constraints: str | None = None) -> RunResult:
+    """Run a scenario headless. Parameters not given (None) come from the scenario's [safety]
+    table, then from the defaults (`constraints`: single, the paper's critical pair)."""
     robot = robot or RobotModel()
     s = scenario.safety
     if params is None:
         params = scenario.index_params()
     host_delay = s.get("host_delay", 0.1) if host_delay is None else host_delay
+    constraints = constraints or s.get("constraints", "single")
     ctrl = controller_for(scenario, robot, algorithm, params, tau, host_delay, constraints)
     ticks = int(round(scenario.duration / tau))
     log = RunLog(ticks, robot.nq, scene=record is not None, people=scenario.people)

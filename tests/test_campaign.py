@@ -57,3 +57,15 @@ def test_no_campaign_episode_puts_a_joint_beyond_its_range_or_speed(constraints)
     assert s["min_joint_range_margin_deg"] > 0.0
     assert s["max_velocity_ratio"] <= 1.0 and s["max_acceleration_ratio"] <= 1.0 + 1e-9
     assert all(r["min_joint_range_margin_deg"] > 0.0 for r in result["episodes"])
+
+
+def test_a_failure_of_the_all_pairs_campaign_replays_with_all_pairs_from_its_file(tmp_path):
+    cfg = CampaignConfig(episodes=1, seed=0, d_min=0.6, constraints="all")  # a margin no episode keeps
+    result = run_campaign(cfg, ["jssa"], workers=1, out_dir=tmp_path, progress=False)
+    row = result["episodes"][0]
+    assert row["violation"]
+    sc = load_scenario(row["scenario_file"])
+    assert sc.safety["constraints"] == "all"
+    replay = run_scenario(sc, sc.safety["algorithm"])
+    assert replay.metrics["min_distance"] == row["min_distance"]
+    assert run_scenario(sc, "jssa", constraints="single").metrics["min_distance"] != row["min_distance"]

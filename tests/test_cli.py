@@ -111,6 +111,23 @@ def test_main_credit_and_rate_choose_the_switching_rule(short_scenario, tmp_path
     assert m["active_duration_s"] == pytest.approx(want["active_duration_s"])
 
 
+def test_the_scenarios_constraints_are_the_runs_unless_the_command_line_says_otherwise(short_scenario, tmp_path):
+    text = short_scenario.read_text()
+    text = text.replace("[safety]", '[safety]\nconstraints = "all"') if "[safety]" in text else text + '\n[safety]\nconstraints = "all"\n'
+    all_pairs = tmp_path / "all.toml"
+    all_pairs.write_text(text)
+    sc = load_scenario(short_scenario)
+    want_all = run_scenario(sc, "jssa", constraints="all").metrics
+    want_single = run_scenario(sc, "jssa", constraints="single").metrics
+    assert want_all["active_duration_s"] != want_single["active_duration_s"]  # the two modes differ here
+    for argv, want in (([], want_all), (["--constraints", "single"], want_single)):
+        out = tmp_path / "m.json"
+        assert main(["run", str(all_pairs), *argv, "--json", str(out)]) == 0
+        m = json.loads(out.read_text())
+        assert m["active_duration_s"] == pytest.approx(want["active_duration_s"])
+        assert m["min_distance"] == pytest.approx(want["min_distance"])
+
+
 def test_main_algo_none_never_acts(short_scenario, tmp_path):
     out = tmp_path / "m.json"
     assert main(["run", str(short_scenario), "--algo", "none", "--json", str(out)]) == 0

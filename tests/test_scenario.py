@@ -140,6 +140,7 @@ def load_error(write_scenario, text) -> str:
     (BASE + '[safety]\nalgorithm = "mpc"\n', "safety.algorithm", "unknown algorithm 'mpc'"),
     (BASE + '[safety]\ncredit = "person"\n', "safety.credit", "unknown credit 'person'"),
     (BASE + '[safety]\nrate = 2\n', "safety.rate", "unknown rate 2"),
+    (BASE + '[safety]\nconstraints = "some"\n', "safety.constraints", "unknown constraints 'some'"),
     (BASE + '[safety]\nlambda3 = 1.0\n', "safety.lambda3", "unknown key"),
     (BASE + '[safety]\nlambda1 = -3.0\n', "safety.lambda1", ">= 0"),
     (BASE + '[[obstacles]]\ntype = "sphere"\ncenter = [0, 0, 0]\n', "obstacles[0].type", "'box' or 'capsule'"),

@@ -326,6 +326,16 @@ def test_gui_parameters_applied_or_refused_with_reason(demo):
         await c.set_value("algorithm", "jssa")
         await c.set_value("lambda1", 3.0)
         await c.wait_for(lambda: c.status()["applied"].startswith("jssa, lambda1 3,"), 5)
+
+        # what jssa guards: every nearby pair and back; a value no browser offers is refused
+        await c.set_value("jssa guards", "every nearby pair")
+        await c.wait_for(lambda: c.status()["applied"].endswith("every nearby pair"), 5)
+        await c.set_value("jssa guards", "everything")
+        await c.wait_for(lambda: c.markdown_containing("refused: unknown guard 'everything'"), 5)
+        assert c.status()["applied"].endswith("every nearby pair")
+        await c.wait_for(lambda: c.values[c.widget("jssa guards")["uuid"]] == "every nearby pair", 5)
+        await c.set_value("jssa guards", "critical pair")
+        await c.wait_for(lambda: not c.status()["applied"].endswith("every nearby pair"), 5)
         assert c.status()["loop"] == "running"
         await c.close()
 
@@ -486,6 +496,8 @@ def test_second_person_added_guarded_named_in_the_critical_pair_and_removed(tmp_
     assert 11 <= named <= 16
     assert "first person's motion only" in saved
     rrd = Path(re.search(r"saved `([^`]+\.rrd)`", saved).group(1))
+    # the session's scenario file says what jssa guarded, so `jssa run` replays it the same way
+    assert load_scenario(rrd.with_suffix(".toml")).safety.get("constraints", "single") == constraints
     s = read_scalars(rrd)
     d = s["/plots/distance"][1]
     agents = s["/plots/critical_link/human"][1]
