@@ -38,8 +38,13 @@ from .control import FaultEvent, TickRecord
 from .poser import RobotPoser
 
 APPLICATION_ID = "jssa-demo"
-LIVE_MEMORY_LIMIT = "128MB"  # what rerun keeps for late viewers: bounds the demo's memory
-"""What the live gRPC server keeps for late viewers; the oldest data goes first."""
+LIVE_MEMORY_LIMIT = "32MB"
+"""What the live gRPC server keeps for viewers that connect later; the oldest data goes first. It
+bounds the live stream's memory: the server's history grows ~22 MB/min of RSS at the demo's rates
+until it reaches the limit and then stays flat, a few MB above it (benchmarks/live_stream_memory.py).
+32 MB fills in under two minutes; a viewer connecting later gets the last ~110 s of every series
+(benchmarks/live_late_viewer.py). 128 MB held ~6 minutes but took ~6.5 to fill, so a 7-minute run
+saw +23 MB/min throughout and it looked unbounded."""
 QUEUE_LIMIT = 5000
 """Ticks waiting for the publisher (40 s) before new ones are dropped (and counted)."""
 
