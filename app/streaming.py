@@ -41,7 +41,8 @@ APPLICATION_ID = "jssa-demo"
 LIVE_MEMORY_LIMIT = "32MB"
 """What the live gRPC server keeps for viewers that connect later; the oldest data goes first. It
 bounds the live stream's memory: the server's history grows ~22 MB/min of RSS at the demo's rates
-until it reaches the limit and then stays flat, a few MB above it (benchmarks/live_stream_memory.py).
+until it reaches the limit and then stays flat, at about 1.1-1.4 times the limit plus ~5 MB
+(benchmarks/live_stream_memory.py).
 32 MB fills in under two minutes; a viewer connecting later gets the last ~110 s of every series
 (benchmarks/live_late_viewer.py). 128 MB held ~6 minutes but took ~6.5 to fill, so a 7-minute run
 saw +23 MB/min throughout and it looked unbounded."""
