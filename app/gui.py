@@ -17,7 +17,7 @@ from jssa.human import HUMAN_CAPSULE_NAMES
 
 from .control import fmt_ms
 from .inputs import MAX_PEOPLE
-from .world import ALGORITHMS, GUARD_LABEL, TASK_LABEL, shipped_scenarios
+from .world import ALGORITHMS, GUARD_BY_LABEL, GUARD_LABEL, TASK_LABEL, shipped_scenarios
 
 if TYPE_CHECKING:  # pragma: no cover
     from .server import DemoApp
@@ -95,7 +95,7 @@ class DemoGui:
                id(self.d_min): "d_min", id(self.guard): "constraints"}[id(target)]
         value = target.value
         if key == "constraints":  # the label a browser shows -> single | all (anything else is refused)
-            value = {label: c for c, label in GUARD_LABEL.items()}.get(value, value)
+            value = GUARD_BY_LABEL.get(value, value)
         ok, message = await self.app.change_safety(key, value)
         self.safety_msg.content = message
         if not ok:

@@ -23,6 +23,7 @@ import tomllib
 from contextlib import contextmanager
 from pathlib import Path
 
+from jssa.multi import CONSTRAINTS
 from jssa.scenario import ALGORITHMS
 
 EXIT_USAGE = 2
@@ -45,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--recordings", metavar="DIR", default="recordings",
                    help="where recordings go (default ./recordings)")
     p.add_argument("--algo", choices=ALGORITHMS, default="jssa", help="safety filter at start (default jssa)")
-    p.add_argument("--constraints", choices=("single", "all"), default=None,
+    p.add_argument("--constraints", choices=CONSTRAINTS, default=None,
                    help="jssa guards the critical pair only (the paper; the default unless the scenario's "
                         "[safety] says constraints = \"all\") or every pair within 0.5 m")
     p.add_argument("--robot", metavar="PATH.urdf", default=None,

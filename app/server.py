@@ -26,6 +26,7 @@ import viser
 from jssa.controller import Controller
 from jssa.human import HumanShape
 from jssa.robot import RobotModel
+from jssa.multi import CONSTRAINTS
 from jssa.safety import IndexParams, InvalidParameter
 from jssa.scenario import Scenario, ScenarioError
 
@@ -34,7 +35,7 @@ from .gui import DemoGui
 from .inputs import MAX_PEOPLE, HumanInput, People
 from .scene import Avatar, ScenePusher, SceneView
 from .streaming import LiveStream, PortTaken, Publisher, RecordingInfo, check_port_free, display_host
-from .world import (ALGORITHMS, CONSTRAINTS, D_MIN_LIMIT, TASKS, PickPlace, RobotSpec, World, build_controller,
+from .world import (ALGORITHMS, D_MIN_LIMIT, TASKS, PickPlace, RobotSpec, World, build_controller,
                     default_scenario, give_task, load_cell, newcomer_spot, safety_params, with_people)
 
 SWAP_TIMEOUT = 10.0
@@ -97,10 +98,8 @@ class DemoApp:
         algo_override, params = safety_params(scenario, IndexParams())
         self.algorithm = algo_override or cfg.algorithm
         self.params = params
-        constraints = cfg.constraints or scenario.safety.get("constraints", "single")
-        if constraints not in CONSTRAINTS:
-            raise InvalidParameter(f"constraints = {constraints!r}: choose one of {', '.join(CONSTRAINTS)}")
-        self.constraints = constraints  # what jssa guards: the critical pair only, or every nearby pair
+        # what jssa guards (checked by argparse, the scenario's parser and the controller)
+        self.constraints = cfg.constraints or scenario.safety.get("constraints", "single")
         self.pick_place = None if self.robot_spec.custom else PickPlace.load()
         self.task_labels = tuple(k for k, v in TASKS.items() if v != "waypoints" or self.pick_place is not None)
         self.robot_label = (FANUC_LABEL if not self.robot_spec.custom else

@@ -14,6 +14,7 @@ control loop's period, lateness, step time and overrun count.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import queue
 import socket
@@ -482,9 +483,7 @@ def session_scenario_text(rc: Recording, path: np.ndarray, hand: np.ndarray | No
     """The recorded span as a scenario file (jssa.scenario.dump_scenario), with a header."""
     info = rc.info
     p = info.params
-    safety = {"algorithm": info.algorithm, "lambda1": float(p.lambda1), "lambda2": float(p.lambda2),
-              "d_min": float(p.d_min), "eta": float(p.eta), "kappa": float(p.kappa), "credit": p.credit,
-              "rate": p.rate}
+    safety = {"algorithm": info.algorithm, **dataclasses.asdict(p)}
     if info.constraints != "single":
         safety["constraints"] = info.constraints
     if not math.isclose(info.host_delay, 0.1):

@@ -21,8 +21,8 @@ from jssa.simulation import controller_for
 
 # GUI label -> the library's task name
 TASKS = {"home": "home", "pick-and-place": "waypoints", "handover": "handover"}
-CONSTRAINTS = ("single", "all")  # what jssa guards: the critical pair (the paper) | every pair nearby
-GUARD_LABEL = {"single": "critical pair", "all": "every nearby pair"}
+GUARD_LABEL = {"single": "critical pair", "all": "every nearby pair"}  # jssa.multi.CONSTRAINTS -> GUI label
+GUARD_BY_LABEL = {label: c for c, label in GUARD_LABEL.items()}
 TASK_LABEL = {v: k for k, v in TASKS.items()}
 
 D_MIN_LIMIT = 1.0

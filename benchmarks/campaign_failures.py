@@ -42,6 +42,7 @@ from jssa.campaign import CampaignConfig, episode  # noqa: E402
 from jssa.dynamics import TAU  # noqa: E402
 from jssa.geometry import DistanceModel  # noqa: E402
 from jssa.human import HumanShape, human_capsules  # noqa: E402
+from jssa.multi import CONSTRAINTS  # noqa: E402
 from jssa.robot import RobotModel  # noqa: E402
 from jssa.safety import BOUND_CREDITS, BOUND_RATES, IndexParams  # noqa: E402
 from jssa.simulation import run_scenario  # noqa: E402
@@ -160,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--credit", choices=BOUND_CREDITS, default=None, help="replay with this credit rule")
     ap.add_argument("--rate", choices=BOUND_RATES, default=None, help="replay with this rate rule")
     ap.add_argument("--kappa", type=float, default=None, help="replay with this kappa (1/s), a diagnostic")
-    ap.add_argument("--constraints", choices=("single", "all"), default=None,
+    ap.add_argument("--constraints", choices=CONSTRAINTS, default=None,
                     help="replay guarding the critical pair only or every nearby pair (default: the campaign's)")
     ap.add_argument("--episodes", default=None, help="comma-separated episodes to replay (default: the failing ones)")
     ap.add_argument("--json", metavar="PATH", default=None)
@@ -170,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     failing = data["summary"][args.algo]["failing_episodes"]
     if args.episodes:
         failing = [int(e) for e in args.episodes.split(",")]
-    params = IndexParams(d_min=cfg.d_min)
+    params = cfg.index_params()
     changes = {}
     if args.paper:
         changes.update(credit="all", rate="fixed")

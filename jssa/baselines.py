@@ -306,7 +306,7 @@ class CBFFilter(JSSAFilter):
         super().__init__(robot, params, tau)
         self.cbf = cbf or CBFParams()
 
-    def bound(self, phi: float, delta=None, pair=None) -> float:
+    def bound(self, phi: float, d: float, d_dot: float, delta: np.ndarray, pair: CriticalPair) -> float:
         """The barrier rule: phi(x_{k+1}) <= (1 - gamma) phi(x_k), every tick, either sign."""
         return (1.0 - self.cbf.gamma) * phi
 

@@ -33,6 +33,10 @@ class CampaignConfig:
     d_min: float = 0.05
     constraints: str = "single"  # jssa: the critical pair only (the paper) | all: every pair nearby
 
+    def index_params(self) -> IndexParams:
+        """The parameters every episode runs with: the defaults, d_min from the campaign."""
+        return IndexParams(d_min=self.d_min)
+
 
 def episode(index: int, cfg: CampaignConfig) -> Scenario:
     """Episode `index` of the campaign (a function of the seed and the index only)."""
@@ -97,7 +101,7 @@ def _run_episode(args) -> dict:
     from .simulation import run_scenario
 
     sc = episode(index, cfg)
-    params = IndexParams(d_min=cfg.d_min)
+    params = cfg.index_params()
     t0 = time.perf_counter()
     res = run_scenario(sc, algo, params, constraints=cfg.constraints)
     m = res.metrics
@@ -122,7 +126,8 @@ def _run_episode(args) -> dict:
             "min_distance": m["min_distance"], "violation": failed, "collision": m["collision_ticks"] > 0,
             "ticks_at_jerk_bound": m["ticks_at_jerk_bound"], "max_jerk_ratio": m["max_jerk_ratio"],
             "max_velocity_ratio": m["max_velocity_ratio"], "max_acceleration_ratio": m["max_acceleration_ratio"],
-            "min_joint_range_margin_deg": m["min_joint_range_margin_deg"], "infeasible_ticks": m["infeasible_ticks"], "task_progress": m["task_progress"],
+            "min_joint_range_margin_deg": m["min_joint_range_margin_deg"], "infeasible_ticks": m["infeasible_ticks"],
+            "task_progress": m["task_progress"],
             "final_joint_error_deg": m["final_joint_error_deg"], "ticks": m["ticks"],
             "compute_s": time.perf_counter() - t0, "scenario_file": str(path) if path else None, "why": why}
 
@@ -155,7 +160,7 @@ def run_campaign(cfg: CampaignConfig, algos=("jssa", "ssa", "none"), workers: in
                 rows.append(fut.result())
                 bar.step()
     rows.sort(key=lambda r: (r["algorithm"], r["episode"]))
-    return {"config": cfg.__dict__, "index_params": dataclasses.asdict(IndexParams(d_min=cfg.d_min)),
+    return {"config": cfg.__dict__, "index_params": dataclasses.asdict(cfg.index_params()),
             "episodes": rows, "summary": summarise(rows, algos)}
 
 

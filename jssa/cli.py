@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .safety import BOUND_CREDITS, BOUND_RATES, IndexParams, InvalidParameter
+from .multi import CONSTRAINTS
 from .scenario import ALGORITHMS, ScenarioError, load_scenario
 
 EXIT_USAGE = 2
@@ -199,7 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--rate", choices=BOUND_RATES, default=None,
                      help="while phi > 0, how fast it must fall: closing (by the time d would reach d_min, "
                           "default) or fixed (eta and kappa only)")
-    run.add_argument("--constraints", choices=("single", "all"), default=None,
+    run.add_argument("--constraints", choices=CONSTRAINTS, default=None,
                      help="single: the critical pair only (the paper); all: a QP row for every pair within 0.5 m "
                           "(default: the scenario's [safety] constraints, else single)")
     run.add_argument("--robot", metavar="PATH.urdf", default=None, help="another serial arm (default: the FANUC)")
@@ -245,7 +246,7 @@ def build_parser() -> argparse.ArgumentParser:
     ca.add_argument("--seed", type=int, default=0)
     ca.add_argument("--vmax", type=float, default=1.0, help="fastest walk in m/s (ISO 13855: 1.6)")
     ca.add_argument("--dmin", type=float, default=0.05)
-    ca.add_argument("--constraints", choices=("single", "all"), default="single",
+    ca.add_argument("--constraints", choices=CONSTRAINTS, default="single",
                     help="jssa: the critical pair only (the paper) or a QP row for every pair nearby")
     ca.add_argument("--out", default="recordings/campaign", help="where failing episodes are written as scenarios")
     ca.add_argument("--dask", metavar="ADDRESS", default=None, help="run on an existing Dask cluster (tcp://host:8786)")

@@ -14,7 +14,7 @@ from .geometry import CriticalPair, DistanceModel, Obstacle
 from .human import HumanPose, HumanShape, VelocityEstimator, human_capsules
 from .jpc import JerkBuffer, JerkPlanner, Plan, PlanningError
 from .robot import RobotModel
-from .multi import MultiJSSAFilter
+from .multi import CONSTRAINTS, MultiJSSAFilter
 from .safety import IndexParams, InvalidParameter, make_filter
 from .tasks import Task, at_rest, make_task
 
@@ -78,7 +78,7 @@ class Controller:
         self.distance = DistanceModel(robot, self.human_shape.radii, obstacles, people)
         self.planner = JerkPlanner(robot.limits, self.config.tau, robot.plan_speed_scale, robot.min_segment_time)
         self.task = task if isinstance(task, Task) else make_task(task, robot, self.planner, waypoints, segment_time)
-        self.filter = self._make_filter(self.config.algorithm, self.config.params)
+        self.filter = self._make_filter(self.config.algorithm, self.config.params, self.config.constraints)
         self.buffer = JerkBuffer(robot.nq)
         self.velocity = VelocityEstimator()
         self.start = robot.home.copy() if start is None else np.asarray(start, dtype=float)
@@ -96,10 +96,9 @@ class Controller:
         self.config.params = params
         self.config.constraints = constraints
 
-    def _make_filter(self, name: str, params: IndexParams, constraints: str | None = None):
+    def _make_filter(self, name: str, params: IndexParams, constraints: str):
         cfg = self.config
-        constraints = constraints or cfg.constraints
-        if constraints not in ("single", "all"):
+        if constraints not in CONSTRAINTS:
             raise InvalidParameter(f"constraints = {constraints!r}: choose single or all")
         if constraints == "all" and name == "jssa":
             return MultiJSSAFilter(self.robot, params, cfg.tau, cfg.activation)

@@ -191,6 +191,13 @@ class Workspace:
         return np.array(out, dtype=int)
 
 
+NEARLY_AT_REST = Workspace(speed_fraction=0.02, acc_fraction=0.02, min_gain=20.0)
+"""The arm nearly at rest (2 % of its speed and acceleration limits), a human up to 1.6 m/s
+anywhere within 1.5 m of the upper arm, forearm, wrist or tool, at the ~80 % of such states where
+the worst-case jerk gain G = max_{u in U} e'J u is at least 20 m/s^3: the workspace on which the
+sufficient condition certifies pairs (README, "A sufficient condition")."""
+
+
 _MOBILE: "weakref.WeakKeyDictionary[RobotModel, list[int]]" = weakref.WeakKeyDictionary()
 
 

@@ -16,6 +16,9 @@ import piqp
 from .geometry import CriticalPair
 from .safety import FilterOutput, IndexParams, InvalidParameter, JSSAFilter, admissible_jerk
 
+CONSTRAINTS = ("single", "all")
+"""What jssa guards: the critical pair only (`single`, the paper) or every pair nearby (`all`)."""
+
 
 class MultiRowQP:
     """min (u - u_nom)' V (u - u_nom) s.t. L u >= S (m rows), lo <= u <= hi, scaled as
@@ -93,8 +96,9 @@ class MultiJSSAFilter(JSSAFilter):
         L, S = np.vstack(Ls), np.array(Ss)
         self.rows = len(S)
         u0 = np.clip(u_nom, lo, hi)
+        rel_velocity, rel_acceleration = self._relative_speeds(delta)
         out = dict(d=pair.distance, d_dot=d_dot, d_ddot=d_ddot, phi=phi,
-                   rel_velocity=float(np.linalg.norm(delta[3:6])), rel_acceleration=float(np.linalg.norm(delta[6:9])))
+                   rel_velocity=rel_velocity, rel_acceleration=rel_acceleration)
         if np.all(L @ u0 >= S):
             return FilterOutput(u0, bool(np.any(u0 != u_nom)), False, **out)
         u, infeasible = self.multi_qp.solve(u_nom, L, S, np.array(ds), lo, hi)

@@ -72,11 +72,11 @@ def certified_line(draws: int = 8192, seed: int = 9) -> dict:
     """The sufficient condition for an arm nearly at rest (2 % of its speed and acceleration
     limits, jerk gain >= 20 m/s^3) as the line lambda2 >= intercept + slope lambda1 (s^2, s):
     lambda2 (g_min - K) >= W c + lambda1 A, read off the condition's constants."""
-    from .feasibility import Workspace, sufficient_condition
+    from .feasibility import NEARLY_AT_REST, sufficient_condition
 
-    ws = Workspace(speed_fraction=0.02, acc_fraction=0.02, min_gain=20.0)
     lambda1 = 8.0
-    _, _, det = sufficient_condition(None, IndexParams(lambda1=lambda1, lambda2=8.0), draws=draws, seed=seed, workspace=ws)
+    _, _, det = sufficient_condition(None, IndexParams(lambda1=lambda1, lambda2=8.0), draws=draws, seed=seed,
+                                     workspace=NEARLY_AT_REST)
     slope = det["A_point_acceleration"] / (det["g_min"] - det["K_uncontrolled"])
     return {"intercept": float(det["lambda2_required"] - slope * lambda1), "slope": float(slope),
             "draws": draws, "seed": seed}

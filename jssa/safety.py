@@ -420,7 +420,6 @@ class SafetyFilter:
         self.AC, self.BC = cartesian_transition(tau)
         n = robot.nq
         self.qp = SafeControlQP(n, robot.limits.jerk)
-        self._delta = np.empty(9)
 
     def _kinematics(self, q, dq, ddq, pair: CriticalPair):
         """The critical point's kinematics (10) and the relative state delta = M - H at x_k (9):
@@ -467,22 +466,20 @@ class JSSAFilter(SafetyFilter):
         d, d_dot, d_ddot = distance_derivatives(delta, r)
         phi = safety_index(d, d_dot, d_ddot, p)
         Delta = predicted_relative_state(pk.p, pk.v, pk.a, pk.drift, pair.agent_point, pair.agent_velocity, tau)
-        L, S = linearized_constraint(Delta, self.BC @ pk.J, p, r, self.bound(phi, delta, pair))
+        L, S = linearized_constraint(Delta, self.BC @ pk.J, p, r, self.bound(phi, d, d_dot, delta, pair))
         return L, S, phi, d_dot, d_ddot, delta
 
-    def bound(self, phi: float, delta: np.ndarray, pair: CriticalPair) -> float:
-        """What phi(x_{k+1}) must not exceed for the row of `pair` (relative state delta (9,) at
-        x_k): the switching rule of `index_bound` with the credit and rate of the parameters."""
+    def bound(self, phi: float, d: float, d_dot: float, delta: np.ndarray, pair: CriticalPair) -> float:
+        """What phi(x_{k+1}) must not exceed for the row of `pair` (phi, d, d-dot and the relative
+        state delta (9,) at x_k): the switching rule of `index_bound` with the credit and rate of
+        the parameters."""
         p = self.params
         if phi <= 0.0:
             return 0.0
         phi_h = None
         if p.credit == "robot":
             phi_h = index_after_human_step(delta, pair.agent_velocity, p, pair.radius_sum, self.tau)
-        t_close = math.inf
-        if p.rate == "closing":
-            d, d_dot, _ = distance_derivatives(delta, pair.radius_sum)
-            t_close = closing_time(d, d_dot, p.d_min)
+        t_close = closing_time(d, d_dot, p.d_min) if p.rate == "closing" else math.inf
         return index_bound(phi, p, self.tau, phi_h, t_close)
 
     def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair) -> FilterOutput:

@@ -40,6 +40,7 @@ import numpy as np
 from .dynamics import TAU
 from .geometry import Obstacle
 from .human import HumanPose
+from .multi import CONSTRAINTS
 from .safety import BOUND_CREDITS, BOUND_RATES, IndexParams, InvalidParameter, check_lambdas
 
 TASKS = ("home", "waypoints", "handover")
@@ -226,7 +227,7 @@ def parse_scenario(data: dict, source: str = "<scenario>", joint_range=None) -> 
     safety = r.table(data.get("safety", {}), "safety",
                      {"algorithm", "lambda1", "lambda2", "d_min", "eta", "kappa", "credit", "rate", "constraints",
                       "host_delay"})
-    choices = {"algorithm": ALGORITHMS, "credit": BOUND_CREDITS, "rate": BOUND_RATES, "constraints": ("single", "all")}
+    choices = {"algorithm": ALGORITHMS, "credit": BOUND_CREDITS, "rate": BOUND_RATES, "constraints": CONSTRAINTS}
     for key, allowed in choices.items():
         if key in safety and safety[key] not in allowed:
             r.fail(f"safety.{key}", f"unknown {key} {safety[key]!r} (expected one of: {', '.join(allowed)})")

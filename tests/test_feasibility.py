@@ -18,7 +18,7 @@ from jssa.geometry import DistanceModel
 from jssa.joint_limits import in_invariant_set, joint_indices
 from jssa.safety import IndexParams, admissible_jerk, distance_derivatives, joint_limit_index, safety_index
 from jssa.feasibility import (
-    BATCH, Workspace, draw_viable_joint_states, feasibility_grid, mobile_capsules, phi_dot, phi_dot_min,
+    BATCH, NEARLY_AT_REST, Workspace, draw_viable_joint_states, feasibility_grid, mobile_capsules, phi_dot, phi_dot_min,
     phi_dot_upper_bound, sample_boundary_states, sufficient_condition, verify_index,
 )
 
@@ -26,11 +26,8 @@ PLANNER = Workspace(speed_fraction=0.5, acc_fraction=0.5)
 """Joint speeds and accelerations up to half their limits: the fraction the nominal JPC plans at
 (robot.plan_speed_scale = 0.5); a human up to 1.6 m/s within 1.5 m."""
 
-CERTIFIED = Workspace(speed_fraction=0.02, acc_fraction=0.02, min_gain=20.0)
-"""The arm nearly at rest (2 % of its speed and acceleration limits), a human up to 1.6 m/s
-anywhere within 1.5 m of the upper arm, forearm, wrist or tool, at the ~80 % of such states where
-the worst-case jerk gain G = max_{u in U} e'J u is at least 20 m/s^3: (SC) holds there for
-(6, 6), (7, 7), (8, 8) but not for (3, 1)."""
+CERTIFIED = NEARLY_AT_REST
+"""jssa.feasibility.NEARLY_AT_REST: (SC) holds there for (6, 6), (7, 7), (8, 8) but not for (3, 1)."""
 
 BAD = (1.0, 0.01)
 """lambda2 = 0.01 leaves almost no jerk authority (phi-dot's control term is lambda2 e'J u)."""
