@@ -3,6 +3,7 @@ linearised constraint (13), the safe control QP (14) and the filters jssa / ssa 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -729,3 +730,23 @@ def test_every_filter_gives_a_finite_command_inside_u_on_degenerate_geometry(rob
             else:
                 out = f(q, dq, ddq, u_nom, pair)
             assert_valid_output(out, q, dq, ddq, robot.limits)
+
+
+@pytest.mark.parametrize("algo", ["jssa", "ssa", "cbf", "ssm"])
+def test_every_filter_gives_a_finite_command_inside_u_at_d_zero_and_at_coincident_points(
+        robot, shape, distance_model, rng, algo):
+    """The critical pair of a person closing at 1 m/s, moved so the surfaces just touch (d = 0)
+    and so the two axis points coincide (M = H: no direction to the person at all)."""
+    import dataclasses
+
+    f = make_filter(algo, robot, IndexParams(), TAU)
+    q = robot.home
+    pair = pair_for(robot, distance_model, shape, q, HumanPose(0.75, 0.0, np.pi), (-1.0, 0.0, 0.0))
+    M, H = pair.robot_point, pair.agent_point
+    e = (H - M) / np.linalg.norm(H - M)
+    touching = dataclasses.replace(pair, distance=0.0, agent_point=M + pair.radius_sum * e)
+    coincident = dataclasses.replace(pair, distance=-pair.radius_sum, agent_point=M.copy())
+    for p in (touching, coincident):
+        for dq, ddq in ((np.zeros(6), np.zeros(6)), moving_state_near_home(rng, robot)[1:]):
+            u_nom = rng.uniform(-2.0, 2.0, 6) * robot.limits.jerk
+            assert_valid_output(f(q, dq, ddq, u_nom, p), q, dq, ddq, robot.limits)
