@@ -257,7 +257,7 @@ class Controller:
         self.robot.prepare(self.q, self.dq, self.ddq)  # placements and derivatives, once per tick
         pair = self.distance.critical_pair(segments, vel)
         if getattr(self.filter, "wants_all_pairs", False):
-            others = self.distance.nearby_pairs(segments, vel, self.config.activation)
+            others = self.filter.candidate_pairs(self.distance, segments, vel, self.config.activation)
             out = self.filter(self.q, self.dq, self.ddq, u_nom, pair, others)
         else:
             out = self.filter(self.q, self.dq, self.ddq, u_nom, pair)

@@ -158,6 +158,10 @@ class DistanceModel:
                 gm.addCollisionPair(pin.CollisionPair(rg, og))
                 ob = self.obstacles[k]
                 self.pair_info.append((ri, OBSTACLE_ID_OFFSET + k, ob.radius if ob.kind == "capsule" else 0.0))
+        # per pair: its robot capsule, and its human capsule's row (-1: a static obstacle)
+        self.pair_robot = np.array([ri for ri, _, _ in self.pair_info], dtype=int)
+        self.pair_human_row = np.array([human_index(a, per) if a < OBSTACLE_ID_OFFSET else -1
+                                        for _, a, _ in self.pair_info], dtype=int)
         self.geom_model = gm
         self.geom_data = gm.createData()
         self._closest = 0
@@ -213,12 +217,21 @@ class DistanceModel:
         self._closest = k
         return self._pair(k, human_segments, human_velocity)
 
+    def distances(self) -> np.ndarray:
+        """The surface distance of every pair (m), from the last `critical_pair` call."""
+        return np.array([r.min_distance for r in self.geom_data.distanceResults])
+
+    def other_pairs(self, keep: np.ndarray, human_segments: np.ndarray, human_velocity: np.ndarray) -> list[CriticalPair]:
+        """The CriticalPair of every pair where `keep` (bool per pair) holds, the critical pair
+        of the last `critical_pair` call left out."""
+        keep = keep.copy()
+        keep[self._closest] = False
+        return [self._pair(k, human_segments, human_velocity) for k in np.flatnonzero(keep).tolist()]
+
     def nearby_pairs(self, human_segments: np.ndarray, human_velocity: np.ndarray, activation: float) -> list[CriticalPair]:
         """Every other pair closer than `activation` (m), from the distances of the last
-        `critical_pair` call (for the multi-constraint filter)."""
-        results = self.geom_data.distanceResults
-        return [self._pair(k, human_segments, human_velocity) for k in range(len(self.pair_info))
-                if k != self._closest and results[k].min_distance < activation]
+        `critical_pair` call."""
+        return self.other_pairs(self.distances() < activation, human_segments, human_velocity)
 
     def _pair(self, k: int, human_segments: np.ndarray, human_velocity: np.ndarray) -> CriticalPair:
         """The CriticalPair of pair k from coal's result: M and H are the witness points moved

@@ -1,7 +1,8 @@
 """Every constraint at once: the paper's future work ("integrate multiple collision
 constraints"). One row of (13) for every robot capsule x agent pair within an activation distance
-(the closest pair always), all in one QP (14); guarding only the closest pair can push another
-pair closer (design note 6).
+or whose index is non-negative (the closest pair always), all in one QP (14); guarding only the
+closest pair can push another pair closer (design note 6), and a second person running in from
+afar has phi >= 0 long before they are near.
 
 When the rows conflict (no jerk in U meets them all) each row gets a slack s_i >= 0, weighted by
 how close its pair is: w_i = slack_weight (d_ref / (d_ref + max(d_i, 0)))^2, so the closest
@@ -13,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import piqp
 
-from .geometry import CriticalPair
+from .geometry import CriticalPair, DistanceModel
 from .safety import FilterOutput, IndexParams, InvalidParameter, JSSAFilter, admissible_jerk
 
 CONSTRAINTS = ("single", "all")
@@ -84,12 +85,39 @@ class MultiJSSAFilter(JSSAFilter):
         self.multi_qp = MultiRowQP(robot.nq, robot.limits.jerk)
         self.rows = 0  # rows in the last QP (telemetry)
 
+    def candidate_pairs(self, distance: DistanceModel, human_segments: np.ndarray,
+                        human_velocity: np.ndarray, activation: float | None = None) -> list[CriticalPair]:
+        """The pairs besides the critical one that may need a row, from the distances of the last
+        `critical_pair` call (robot state prepared): those closer than `activation` (default the
+        filter's), and those whose index may be non-negative. With |d-dot| <= |v_M - v_H| and d-ddot >= -|a_M| (the
+        person's acceleration is zero in (4)),
+
+            phi <= d_min^2 - d^2 + lambda1 (v_M,max + v_H,max) + lambda2 a_M,max,
+
+        the largest speeds and acceleration of the two capsules' points; a pair where this bound
+        is negative cannot have phi >= 0 and is not built. `__call__` keeps the others' rows where
+        phi >= 0 indeed (or within `activation`)."""
+        p = self.params
+        d = distance.distances()
+        v_robot, a_robot = self.robot.capsule_motion_bounds()
+        v_human = np.sqrt(np.vecdot(human_velocity, human_velocity)).max(axis=1)   # per human capsule
+        rows = distance.pair_human_row
+        v_h = np.where(rows >= 0, v_human[np.maximum(rows, 0)], 0.0)
+        ri = distance.pair_robot
+        phi_max = p.d_min * p.d_min - d * d + p.lambda1 * (v_robot[ri] + v_h) + p.lambda2 * a_robot[ri]
+        near = d < (self.activation if activation is None else activation)
+        return distance.other_pairs(near | (phi_max >= 0.0), human_segments, human_velocity)
+
     def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair, others: list[CriticalPair] = ()) -> FilterOutput:
+        """The critical pair's row and one for every other pair closer than `activation` or with
+        phi >= 0 (`others`: the candidates, e.g. from `candidate_pairs`)."""
         L0, S0, phi, d_dot, d_ddot, delta = self.constraint_row(q, dq, ddq, pair)
         lo, hi = admissible_jerk(ddq, self.robot.limits, self.tau, q, dq)
         Ls, Ss, ds = [L0], [S0], [pair.distance]
         for other in others:
-            L, S, *_ = self.constraint_row(q, dq, ddq, other)
+            L, S, phi_other, *_ = self.constraint_row(q, dq, ddq, other)
+            if other.distance >= self.activation and phi_other < 0.0:
+                continue
             Ls.append(L)
             Ss.append(S)
             ds.append(other.distance)

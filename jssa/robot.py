@@ -180,6 +180,27 @@ class RobotModel:
             out[i, 1] = M.act(b)
         return out
 
+    def capsule_motion_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """For the state of the last `prepare`: per capsule, the largest speed (m/s) and classic
+        acceleration (m/s^2) of a point of its axis. A rigid body's velocity field
+        v(p) = v_o + w x (p - o) and classic acceleration a(p) = a_o + alpha x (p - o) + w x v(p)
+        are affine in p, so their norms are largest at one of the two axis ends."""
+        model, data = self.model, self.data
+        ends = self.capsule_segments()                                   # (n, 2, 3)
+        joints = self.capsule_joint
+        lwa = pin.LOCAL_WORLD_ALIGNED
+        vel = [pin.getVelocity(model, data, j, lwa) for j in joints]
+        acc = [pin.getAcceleration(model, data, j, lwa) for j in joints]
+        o = np.array([data.oMi[j].translation for j in joints])[:, None]  # (n, 1, 3)
+        w = np.array([v.angular for v in vel])[:, None]
+        v_o = np.array([v.linear for v in vel])[:, None]
+        alpha = np.array([a.angular for a in acc])[:, None]
+        a_o = np.array([a.linear for a in acc])[:, None]
+        r = ends - o
+        v = v_o + np.cross(w, r)
+        a = a_o + np.cross(alpha, r) + np.cross(w, v)
+        return np.sqrt(np.vecdot(v, v)).max(axis=1), np.sqrt(np.vecdot(a, a)).max(axis=1)
+
     # ---- point kinematics (eq. 10) ----------------------------------------------------------
     def point_kinematics(
         self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, joint_id: int, point_in_joint: np.ndarray

@@ -442,6 +442,13 @@ class SafetyFilter:
             phi = safety_index(d, d_dot, d_ddot, self.params)
         return FilterOutput(u, active, infeasible, pair.distance, d_dot, d_ddot, phi, *self._relative_speeds(delta))
 
+    def candidate_pairs(self, distance, human_segments: np.ndarray, human_velocity: np.ndarray,
+                        activation: float) -> list[CriticalPair]:
+        """For a filter that `wants_all_pairs`: the pairs besides the critical one the controller
+        passes it, from the last `critical_pair` call of `distance` (a DistanceModel): those
+        closer than `activation` (m)."""
+        return distance.nearby_pairs(human_segments, human_velocity, activation)
+
     def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair) -> FilterOutput:
         """`none`: the nominal control, unchanged."""
         _, delta = self._kinematics(q, dq, ddq, pair)

@@ -68,4 +68,5 @@ def test_a_failure_of_the_all_pairs_campaign_replays_with_all_pairs_from_its_fil
     assert sc.safety["constraints"] == "all"
     replay = run_scenario(sc, sc.safety["algorithm"])
     assert replay.metrics["min_distance"] == row["min_distance"]
-    assert run_scenario(sc, "jssa", constraints="single").metrics["min_distance"] != row["min_distance"]
+    single = run_scenario(sc, "jssa", constraints="single")
+    assert not np.array_equal(single.log.u, replay.log.u)  # the file's constraints are what the replay used

@@ -84,3 +84,48 @@ def test_the_constraints_mode_is_checked(robot):
 
     with pytest.raises(InvalidParameter, match="single or all"):
         Controller(robot, "home", ControllerConfig(constraints="some"))
+
+
+def test_a_second_person_running_in_from_afar_gets_rows_before_they_are_near(robot):
+    """Person 1 stands 0.6 m from the tool (the critical pair); person 2 is 1.3 m away. Standing,
+    person 2 is outside the activation distance and their index is negative: no row. Running at
+    the arm at 1.6 m/s, their index is positive far outside the activation distance: rows for
+    them, each with phi >= 0 (and the bound that screens the pairs holds for every pair)."""
+    from jssa.safety import distance_derivatives, safety_index
+
+    shape = HumanShape()
+    dm = DistanceModel(robot, shape.radii, people=2)
+    p = IndexParams()
+    f = MultiJSSAFilter(robot, p, 0.008, activation=0.5)
+    q, dq, ddq = robot.home, np.zeros(6), np.zeros(6)
+    seg = np.concatenate([human_capsules(HumanPose(0.95, 0.0, np.pi), shape),
+                          human_capsules(HumanPose(0.4, 1.5, -np.pi / 2), shape)])
+    robot.prepare(q, dq, ddq)
+    counts = {}
+    for name, v2 in (("standing", 0.0), ("running", -1.6)):
+        vel = np.zeros((12, 2, 3))
+        vel[6:, :, 1] = v2  # person 2 moves along -y, at the arm
+        pair = dm.critical_pair(seg, vel)
+        assert pair.agent_id <= 6 and pair.distance < 0.5  # person 1 is the critical pair
+        candidates = f.candidate_pairs(dm, seg, vel)
+        kept = []
+        for other in candidates:
+            delta = np.r_[robot.point_kinematics(q, dq, ddq, other.joint_id, other.point_in_joint).p - other.agent_point,
+                          -other.agent_velocity, np.zeros(3)]
+            phi = safety_index(*distance_derivatives(delta, other.radius_sum), p)
+            if other.distance < 0.5 or phi >= 0:
+                kept.append((other, phi))
+        f(q, dq, ddq, np.zeros(6), pair, candidates)
+        assert f.rows == 1 + len(kept)
+        counts[name] = [o for o, phi in kept if o.agent_id >= 11 and o.distance >= 0.5]
+        # the screen never drops a pair whose index is non-negative
+        d_all = dm.distances()
+        every = dm.other_pairs(np.ones(len(d_all), bool), seg, vel)
+        built = {(o.robot_link, o.agent_id) for o in candidates}
+        for o in every:
+            delta = np.r_[robot.point_kinematics(q, dq, ddq, o.joint_id, o.point_in_joint).p - o.agent_point,
+                          -o.agent_velocity, np.zeros(3)]
+            if safety_index(*distance_derivatives(delta, o.radius_sum), p) >= 0:
+                assert (o.robot_link, o.agent_id) in built
+    assert counts["standing"] == []
+    assert len(counts["running"]) > 0

@@ -505,7 +505,10 @@ def test_second_person_added_guarded_named_in_the_critical_pair_and_removed(tmp_
     print(f"person 2: minimum distance {d.min():.3f} m, active {active.sum()} of {len(d)} ticks")
     assert d.min() >= D_MIN, f"distance fell to {d.min():.3f} m < d_min"
     assert active.any(), "the safe control never acted"
-    assert np.all((agents[active] >= 11) & (agents[active] <= 16))  # it acted for person 2
+    # it acted for person 2: as the critical pair with one guarded pair; with every pair guarded it
+    # may act for person 2 (whose index is positive as they walk in) while person 1 is still closer
+    close2 = (agents >= 11) & (agents <= 16)
+    assert np.all(close2[active]) if constraints == "single" else close2[active].any()
     still = static_distance(HumanPose(0.70, 0.0, math.pi))
     assert still < D_MIN and d[-60:].mean() > still + 0.1  # the arm moved away from person 2
 
