@@ -1,0 +1,131 @@
+"""The time-optimal bounded-jerk brake of a joint, and the capsule distances along it.
+
+Each joint with velocity v and acceleration a is brought to rest (v = a = 0) as fast as
+|j| <= J and |a| <= A allow: jerk toward the braking acceleration, hold it at -A if it gets there,
+then jerk back to zero acceleration exactly as the velocity reaches zero (the classic three-phase
+profile, the failsafe of the SaRA shield). Written for v_z > 0, where
+
+    v_z = v + a |a| / (2 J)
+
+is the velocity left after ramping a to zero at full jerk (the sign of v_z says which way the
+brake must accelerate; v_z = 0 needs only that ramp). With phase jerks -J, 0, +J:
+
+    triangle (the peak a_p > -A):  a_p = -sqrt(J v + a^2 / 2)
+    trapezoid (a_p = -A):          t2 = (v + a^2 / (2 J) - A^2 / J) / A
+
+and t1 = (a - a_p) / J, t3 = -a_p / J. Everything is vectorised over the joints (and over
+states), so a brake and its positions at a few sample times cost a few numpy calls.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class BrakeProfile:
+    """Per joint (arrays of shape (n,) or (m, n)): the start state, the sign of the braking
+    acceleration and the three phase times (s) of the time-optimal brake."""
+
+    p: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    sign: np.ndarray      # +1: the brake accelerates negatively in the normalised frame
+    t1: np.ndarray        # jerk -J (normalised)
+    t2: np.ndarray        # acceleration held at -A
+    t3: np.ndarray        # jerk +J back to zero acceleration
+    jerk: np.ndarray      # J (rad/s^3)
+
+    @property
+    def duration(self) -> np.ndarray:
+        """Time (s) until the joint is at rest."""
+        return self.t1 + self.t2 + self.t3
+
+    def state_at(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position, velocity, acceleration) of every joint at times t (s) after the start:
+        t of shape (k,) gives arrays (k, *shape). Held at rest after the brake ends."""
+        t = np.asarray(t, dtype=float)
+        tt = t.reshape(t.shape + (1,) * self.p.ndim)
+        s, J = self.sign, self.jerk
+        v0, a0 = s * self.v, s * self.a        # normalised: the brake accelerates toward -
+        # phase 1: jerk -J for t1
+        x1 = np.minimum(tt, self.t1)
+        p1 = v0 * x1 + 0.5 * a0 * x1 * x1 - J * x1 ** 3 / 6.0
+        v1 = v0 + a0 * x1 - 0.5 * J * x1 * x1
+        a1 = a0 - J * x1
+        # phase 2: constant acceleration a1 (= -A when reached) for t2
+        x2 = np.clip(tt - self.t1, 0.0, self.t2)
+        p2 = p1 + v1 * x2 + 0.5 * a1 * x2 * x2
+        v2 = v1 + a1 * x2
+        # phase 3: jerk +J for t3
+        x3 = np.clip(tt - self.t1 - self.t2, 0.0, self.t3)
+        p3 = p2 + v2 * x3 + 0.5 * a1 * x3 * x3 + J * x3 ** 3 / 6.0
+        v3 = v2 + a1 * x3 + 0.5 * J * x3 * x3
+        a3 = a1 + J * x3
+        return self.p + s * p3, s * v3, s * a3
+
+    def first_jerk(self, tau: float) -> np.ndarray:
+        """The constant jerk (rad/s^3) of the first tick of tau that follows the brake: the one
+        that reaches the profile's acceleration at tau (|u| <= J, since |a-dot| <= J)."""
+        _, _, a = self.state_at(np.array([tau]))
+        return (a[0] - self.a) / tau
+
+
+def brake_profile(p: np.ndarray, v: np.ndarray, a: np.ndarray, amax: np.ndarray, jmax: np.ndarray) -> BrakeProfile:
+    """The time-optimal brake from positions p, velocities v and accelerations a (rad, rad/s,
+    rad/s^2; any shape, the limits broadcast) within |a| <= amax and |j| <= jmax."""
+    p, v, a = (np.asarray(x, dtype=float) for x in (p, v, a))
+    A = np.broadcast_to(amax, v.shape)
+    J = np.broadcast_to(jmax, v.shape)
+    vz = v + a * np.abs(a) / (2.0 * J)
+    sign = np.where(vz >= 0.0, 1.0, -1.0)
+    vn, an = sign * v, np.minimum(sign * a, A)           # normalised (v_z >= 0), a within its bound
+    an = np.maximum(an, -A)
+    ap = -np.sqrt(np.maximum(J * vn + 0.5 * an * an, 0.0))
+    ramp_only = np.abs(vz) < 1e-12                        # only a ramp of a to zero is needed
+    trapezoid = ap < -A
+    ap = np.where(trapezoid, -A, ap)
+    t2 = np.where(trapezoid, np.maximum((vn + an * an / (2.0 * J) - A * A / J) / A, 0.0), 0.0)
+    t1 = np.maximum((an - ap) / J, 0.0)
+    t3 = -ap / J
+    # v_z = 0: the acceleration ramps to zero (jerk -sign(a) J); in the normalised frame a >= 0
+    # ramps down with jerk -J over a / J, and nothing follows
+    t1 = np.where(ramp_only, np.abs(an) / J, t1)
+    sign = np.where(ramp_only & (an < 0.0), -sign, sign)
+    t2 = np.where(ramp_only, 0.0, t2)
+    t3 = np.where(ramp_only, 0.0, t3)
+    return BrakeProfile(p, v, sign * an, sign, t1, t2, t3, np.array(J, dtype=float))
+
+
+# ---- capsule distances, batched -------------------------------------------------------------
+def segment_distances(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Distance between the closest points of segments [p1, q1] and [p2, q2], for any broadcast
+    shape (..., 3) of the endpoints (m). The clamped closed form: s from the unclamped
+    minimiser, t from s, s again from the clamped t."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a = np.einsum("...i,...i->...", d1, d1)
+    e = np.einsum("...i,...i->...", d2, d2)
+    b = np.einsum("...i,...i->...", d1, d2)
+    c = np.einsum("...i,...i->...", d1, r)
+    f = np.einsum("...i,...i->...", d2, r)
+    eps = 1e-12
+    denom = a * e - b * b
+    s = np.where(denom > eps, np.clip((b * f - c * e) / np.maximum(denom, eps), 0.0, 1.0), 0.0)
+    t = np.clip((b * s + f) / np.maximum(e, eps), 0.0, 1.0)
+    t = np.where(e > eps, t, 0.0)
+    s = np.where(a > eps, np.clip((b * t - c) / np.maximum(a, eps), 0.0, 1.0), 0.0)
+    gap = r + s[..., None] * d1 - t[..., None] * d2
+    return np.sqrt(np.einsum("...i,...i->...", gap, gap))
+
+
+def capsule_clearance(robot_segments: np.ndarray, robot_radii: np.ndarray, human_segments: np.ndarray,
+                      human_radii: np.ndarray) -> np.ndarray:
+    """Surface distance of every robot capsule to every human capsule (m): robot_segments
+    (..., n_r, 2, 3), human_segments (..., n_h, 2, 3) with the same leading shape; returns
+    (..., n_r, n_h)."""
+    R = robot_segments[..., :, None, :, :]
+    H = human_segments[..., None, :, :, :]
+    d = segment_distances(R[..., 0, :], R[..., 1, :], H[..., 0, :], H[..., 1, :])
+    return d - robot_radii[:, None] - human_radii[None, :]
