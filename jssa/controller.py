@@ -35,6 +35,12 @@ class ControllerConfig:
     reacquire_ticks: int = 25        # consecutive consistent samples that re-acquire a jumped pose
 
 
+ROBOT_SPEED_TOWARD = 0.05
+"""m/s: a tick below d_min is the robot's fault when the robot's point of a pair below d_min
+moves toward that person faster than this, whatever the person did."""
+NO_VIOLATION, HUMAN_CAUSED, ROBOT_CAUSED = 0, 1, 2
+
+
 @dataclass
 class Tick:
     """What one tick did (telemetry; the controller keeps no history)."""
@@ -61,6 +67,8 @@ class Tick:
     safety_time_s: float     # critical pair + filter
     step_time_s: float       # the whole tick
     human_segments: np.ndarray
+    d_person: float = math.inf   # the closest robot x person pair at x_k (m), whatever the filter guards
+    violation: int = NO_VIOLATION  # below d_min at x_k: ROBOT_CAUSED or HUMAN_CAUSED (who moved into whom)
 
 
 class Controller:
@@ -255,6 +263,7 @@ class Controller:
         # safety: the critical pair at x_k, then the filter
         t1 = time.perf_counter()
         self.robot.prepare(self.q, self.dq, self.ddq)  # placements and derivatives, once per tick
+        self._x_k = (self.q, self.dq, self.ddq)
         pair = self.distance.critical_pair(segments, vel)
         if getattr(self.filter, "wants_all_pairs", False):
             others = self.filter.candidate_pairs(self.distance, segments, vel, self.config.activation)
@@ -279,11 +288,34 @@ class Controller:
         self.was_active = out.active
         if out.infeasible:
             self.infeasible_count += 1
+        d_person, violation = self._who_moved(segments, vel)
         self.k += 1
         return Tick(
             k=self.k - 1, t=t, q=self.q, dq=self.dq, ddq=self.ddq, u_nominal=u_nom, u=out.u, pair=pair,
             d=out.d, d_dot=out.d_dot, d_ddot=out.d_ddot, phi=out.phi, active=out.active,
             infeasible=out.infeasible, rel_velocity=out.rel_velocity, rel_acceleration=out.rel_acceleration,
             internal_replan=internal_replan, host_replan=host_replan, tracking_lost=lost, safety_time_s=t2 - t1,
-            step_time_s=time.perf_counter() - t0, human_segments=segments,
+            step_time_s=time.perf_counter() - t0, human_segments=segments, d_person=d_person,
+            violation=violation,
         )
+
+    def _who_moved(self, segments: np.ndarray, vel: np.ndarray) -> tuple[float, int]:
+        """The closest robot x person distance at x_k (m) and, below d_min, who moved into whom:
+        ROBOT_CAUSED when the robot's point of some pair below d_min moves toward that person
+        faster than ROBOT_SPEED_TOWARD (the state of the same x_k), else HUMAN_CAUSED."""
+        d = self.distance.person_distances()
+        d_person = float(d.min())
+        d_min = self.config.params.d_min
+        if not d_person < d_min:
+            return d_person, NO_VIOLATION
+        q, dq, ddq = self._x_k
+        for k in np.flatnonzero(d < d_min).tolist():
+            pair = self.distance.pair(k, segments, vel)
+            toward = pair.agent_point - pair.robot_point
+            norm = math.sqrt(float(toward @ toward))
+            if norm < 1e-9:
+                continue
+            pk = self.robot.point_kinematics(q, dq, ddq, pair.joint_id, pair.point_in_joint)
+            if float(pk.v @ toward) / norm > ROBOT_SPEED_TOWARD:
+                return d_person, ROBOT_CAUSED
+        return d_person, HUMAN_CAUSED

@@ -162,6 +162,7 @@ class DistanceModel:
         self.pair_robot = np.array([ri for ri, _, _ in self.pair_info], dtype=int)
         self.pair_human_row = np.array([human_index(a, per) if a < OBSTACLE_ID_OFFSET else -1
                                         for _, a, _ in self.pair_info], dtype=int)
+        self.person_pair = self.pair_human_row >= 0
         self.geom_model = gm
         self.geom_data = gm.createData()
         self._closest = 0
@@ -220,6 +221,15 @@ class DistanceModel:
     def distances(self) -> np.ndarray:
         """The surface distance of every pair (m), from the last `critical_pair` call."""
         return np.array([r.min_distance for r in self.geom_data.distanceResults])
+
+    def person_distances(self) -> np.ndarray:
+        """The surface distance of every robot x person pair (m, inf for the fixture pairs), from
+        the last `critical_pair` call."""
+        return np.where(self.person_pair, self.distances(), np.inf)
+
+    def pair(self, k: int, human_segments: np.ndarray, human_velocity: np.ndarray) -> CriticalPair:
+        """The CriticalPair of pair k of the last `critical_pair` call."""
+        return self._pair(k, human_segments, human_velocity)
 
     def other_pairs(self, keep: np.ndarray, human_segments: np.ndarray, human_velocity: np.ndarray) -> list[CriticalPair]:
         """The CriticalPair of every pair where `keep` (bool per pair) holds, the critical pair

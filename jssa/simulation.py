@@ -26,6 +26,8 @@ class RunLog:
         self.t = np.zeros(ticks)
         self.q, self.dq, self.ddq, self.u, self.u_nominal = z(n), z(n), z(n), z(n), z(n)
         self.d, self.d_dot, self.d_ddot, self.phi = z(), z(), z(), z()
+        self.d_person = z()                            # closest robot x person pair (m)
+        self.violation = np.zeros(ticks, np.int8)      # 0, HUMAN_CAUSED (1), ROBOT_CAUSED (2)
         self.rel_velocity, self.rel_acceleration = z(), z()
         self.active = np.zeros(ticks, bool)
         self.infeasible = np.zeros(ticks, bool)
@@ -47,6 +49,7 @@ class RunLog:
         self.d[i], self.d_dot[i], self.d_ddot[i], self.phi[i] = tick.d, tick.d_dot, tick.d_ddot, tick.phi
         self.rel_velocity[i], self.rel_acceleration[i] = tick.rel_velocity, tick.rel_acceleration
         self.active[i], self.infeasible[i] = tick.active, tick.infeasible
+        self.d_person[i], self.violation[i] = tick.d_person, tick.violation
         self.internal_replan[i], self.host_replan[i] = tick.internal_replan, tick.host_replan
         p = tick.pair
         self.robot_link[i], self.agent_id[i] = p.robot_link, p.agent_id
