@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .braking import brake_jerk, brake_time, joint_stop_reach
 from .geometry import CriticalPair
 from .robot import RobotModel
 from .safety import (
@@ -96,69 +97,6 @@ class SSMParams:
         _check("hysteresis", self.hysteresis, "m", high=10.0)
         if not isinstance(self.static_obstacles, bool):
             raise InvalidParameter(f"static_obstacles = {self.static_obstacles!r} must be true or false")
-
-
-def brake_jerk(v: np.ndarray, a: np.ndarray, amax: np.ndarray, jmax: np.ndarray, tau: float,
-               out: np.ndarray | None = None) -> np.ndarray:
-    """Per joint, the jerk of this tick of the time-optimal bounded-jerk brake to rest
-    (|u| <= jmax, |a| <= amax), from velocity v and acceleration a.
-
-    In the direction the joint would still move after the fastest return of its acceleration to
-    zero: jerk toward -amax, hold -amax, and on the switching curve v = a^2 / 2 jmax the jerk that
-    keeps the joint on it (jmax, exact with constant-jerk steps). The last two ticks are the exact
-    two-tick stop u1 = -(v + 1.5 tau a) / tau^2, u2 = -a / tau - u1, used as soon as both lie
-    within the bounds, so the joint ends exactly at rest."""
-    out = np.empty(len(v)) if out is None else out
-    t2 = tau * tau
-    for i, (vi, ai, A, J) in enumerate(zip(v.tolist(), a.tolist(), amax.tolist(), jmax.tolist())):
-        u1 = -(vi + 1.5 * tau * ai) / t2
-        if abs(u1) <= J and abs(-ai / tau - u1) <= J and abs(ai + tau * u1) <= A:
-            out[i] = u1
-            continue
-        s = vi + ai * abs(ai) / (2.0 * J)
-        sg = 1.0 if (s > 0.0 or (s == 0.0 and ai < 0.0)) else -1.0
-        vn, an = sg * vi, sg * ai
-        uh = min(max((-A - an) / tau, -J), J)
-        a1 = an + tau * uh
-        v1 = vn + tau * an + 0.5 * t2 * uh
-        if a1 >= 0.0 or v1 >= a1 * a1 / (2.0 * J):
-            out[i] = sg * uh
-            continue
-        # the hard brake would cross the switching curve: land on it instead
-        b = 2.0 * an / tau - J
-        c = -(2.0 * J / t2) * (vn + tau * an - an * an / (2.0 * J))
-        u = 0.5 * (-b - math.sqrt(max(b * b - 4.0 * c, 0.0)))
-        out[i] = sg * min(max(u, -J), J)
-    return out
-
-
-def brake_time(v: np.ndarray, a: np.ndarray, amax: np.ndarray, jmax: np.ndarray) -> np.ndarray:
-    """Per joint, the duration (s) of the continuous time-optimal bounded-jerk brake to rest."""
-    out = np.empty(len(v))
-    for i, (vi, ai, A, J) in enumerate(zip(v.tolist(), a.tolist(), amax.tolist(), jmax.tolist())):
-        s = vi + ai * abs(ai) / (2.0 * J)
-        if s == 0.0:
-            out[i] = abs(ai) / J
-            continue
-        sg = 1.0 if s > 0.0 else -1.0
-        vn, an = sg * vi, sg * ai
-        ap2 = J * vn + 0.5 * an * an            # peak deceleration^2 of the triangular brake
-        if ap2 <= A * A:
-            out[i] = (an + 2.0 * math.sqrt(ap2)) / J
-        else:
-            an = max(an, -A)
-            v1 = vn + (an * an - A * A) / (2.0 * J)
-            out[i] = (an + A) / J + (v1 - A * A / (2.0 * J)) / A + A / J
-    return out
-
-
-def joint_stop_reach(v: np.ndarray, a: np.ndarray, amax: np.ndarray, jmax: np.ndarray) -> np.ndarray:
-    """Per joint, an upper bound (rad) of how far the joint gets from where it is during the
-    bounded-jerk brake, in either direction (`stopping_distance` forward and, for a joint whose
-    acceleration already points back, backward)."""
-    fwd = stopping_distance(np.maximum(v, 0.0), a, amax, jmax)
-    back = stopping_distance(np.maximum(-v, 0.0), -a, amax, jmax)
-    return np.maximum(fwd, back)
 
 
 class SSMFilter(SafetyFilter):

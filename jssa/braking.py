@@ -19,9 +19,11 @@ states), so a brake and its positions at a few sample times cost a few numpy cal
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
 
 
 @dataclass
@@ -66,12 +68,6 @@ class BrakeProfile:
         a3 = a1 + J * x3
         return self.p + s * p3, s * v3, s * a3
 
-    def first_jerk(self, tau: float) -> np.ndarray:
-        """The constant jerk (rad/s^3) of the first tick of tau that follows the brake: the one
-        that reaches the profile's acceleration at tau (|u| <= J, since |a-dot| <= J)."""
-        _, _, a = self.state_at(np.array([tau]))
-        return (a[0] - self.a) / tau
-
 
 def brake_profile(p: np.ndarray, v: np.ndarray, a: np.ndarray, amax: np.ndarray, jmax: np.ndarray) -> BrakeProfile:
     """The time-optimal brake from positions p, velocities v and accelerations a (rad, rad/s,
@@ -97,6 +93,65 @@ def brake_profile(p: np.ndarray, v: np.ndarray, a: np.ndarray, amax: np.ndarray,
     t2 = np.where(ramp_only, 0.0, t2)
     t3 = np.where(ramp_only, 0.0, t3)
     return BrakeProfile(p, v, sign * an, sign, t1, t2, t3, np.array(J, dtype=float))
+
+
+def stopping_distance(v: np.ndarray, a: np.ndarray, amax: np.ndarray, jmax: np.ndarray) -> np.ndarray:
+    """An upper bound of how far (rad) a joint moving at v >= 0 with acceleration a still travels
+    when it brakes as hard as the limits allow: jerk -jmax until the acceleration is -amax, then
+    -amax, then the jerk back to zero acceleration (that last phase bounded by v amax / 2 jmax).
+    While the acceleration ramps down the speed can still rise, to at most v + a^2 / 2 jmax."""
+    t1 = np.maximum(a + amax, 0.0) / jmax          # time to ramp the acceleration down to -amax
+    v1 = np.maximum(v + a * t1 - 0.5 * jmax * t1 * t1, 0.0)  # speed left after the ramp
+    v_peak = v + np.maximum(a, 0.0) ** 2 / (2.0 * jmax)
+    return v_peak * t1 + v1 * v1 / (2.0 * amax) + v1 * amax / (2.0 * jmax)
+
+
+def brake_jerk(v: np.ndarray, a: np.ndarray, amax: np.ndarray, jmax: np.ndarray, tau: float,
+               out: np.ndarray | None = None) -> np.ndarray:
+    """Per joint, the jerk of this tick of the time-optimal bounded-jerk brake to rest
+    (|u| <= jmax, |a| <= amax), from velocity v and acceleration a.
+
+    In the direction the joint would still move after the fastest return of its acceleration to
+    zero: jerk toward -amax, hold -amax, and on the switching curve v = a^2 / 2 jmax the jerk that
+    keeps the joint on it (jmax, exact with constant-jerk steps). The last two ticks are the exact
+    two-tick stop u1 = -(v + 1.5 tau a) / tau^2, u2 = -a / tau - u1, used as soon as both lie
+    within the bounds, so the joint ends exactly at rest."""
+    out = np.empty(len(v)) if out is None else out
+    t2 = tau * tau
+    for i, (vi, ai, A, J) in enumerate(zip(v.tolist(), a.tolist(), amax.tolist(), jmax.tolist())):
+        u1 = -(vi + 1.5 * tau * ai) / t2
+        if abs(u1) <= J and abs(-ai / tau - u1) <= J and abs(ai + tau * u1) <= A:
+            out[i] = u1
+            continue
+        s = vi + ai * abs(ai) / (2.0 * J)
+        sg = 1.0 if (s > 0.0 or (s == 0.0 and ai < 0.0)) else -1.0
+        vn, an = sg * vi, sg * ai
+        uh = min(max((-A - an) / tau, -J), J)
+        a1 = an + tau * uh
+        v1 = vn + tau * an + 0.5 * t2 * uh
+        if a1 >= 0.0 or v1 >= a1 * a1 / (2.0 * J):
+            out[i] = sg * uh
+            continue
+        # the hard brake would cross the switching curve: land on it instead
+        b = 2.0 * an / tau - J
+        c = -(2.0 * J / t2) * (vn + tau * an - an * an / (2.0 * J))
+        u = 0.5 * (-b - math.sqrt(max(b * b - 4.0 * c, 0.0)))
+        out[i] = sg * min(max(u, -J), J)
+    return out
+
+
+def brake_time(v: np.ndarray, a: np.ndarray, amax: np.ndarray, jmax: np.ndarray) -> np.ndarray:
+    """Per joint, the duration (s) of the continuous time-optimal bounded-jerk brake to rest."""
+    return brake_profile(np.zeros_like(v), v, a, amax, jmax).duration
+
+
+def joint_stop_reach(v: np.ndarray, a: np.ndarray, amax: np.ndarray, jmax: np.ndarray) -> np.ndarray:
+    """Per joint, an upper bound (rad) of how far the joint gets from where it is during the
+    bounded-jerk brake, in either direction (`stopping_distance` forward and, for a joint whose
+    acceleration already points back, backward)."""
+    fwd = stopping_distance(np.maximum(v, 0.0), a, amax, jmax)
+    back = stopping_distance(np.maximum(-v, 0.0), -a, amax, jmax)
+    return np.maximum(fwd, back)
 
 
 # ---- capsule distances, batched -------------------------------------------------------------

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import piqp
 
+from .braking import stopping_distance
 from .dynamics import cartesian_transition
 from .geometry import CriticalPair
 from .joint_limits import JointLimitIndex, joint_limit_jerk_bounds
@@ -239,17 +240,6 @@ def linearized_constraint(
         value -= bound * rho
         grad[0:3] -= (bound / rho) * dp
     return -(grad @ BJ), value
-
-
-def stopping_distance(v: np.ndarray, a: np.ndarray, amax: np.ndarray, jmax: np.ndarray) -> np.ndarray:
-    """An upper bound of how far (rad) a joint moving at v >= 0 with acceleration a still travels
-    when it brakes as hard as the limits allow: jerk -jmax until the acceleration is -amax, then
-    -amax, then the jerk back to zero acceleration (that last phase bounded by v amax / 2 jmax).
-    While the acceleration ramps down the speed can still rise, to at most v + a^2 / 2 jmax."""
-    t1 = np.maximum(a + amax, 0.0) / jmax          # time to ramp the acceleration down to -amax
-    v1 = np.maximum(v + a * t1 - 0.5 * jmax * t1 * t1, 0.0)  # speed left after the ramp
-    v_peak = v + np.maximum(a, 0.0) ** 2 / (2.0 * jmax)
-    return v_peak * t1 + v1 * v1 / (2.0 * amax) + v1 * amax / (2.0 * jmax)
 
 
 def _within_joint_limits(q, dq, ddq, u, limits: Limits, tau: float, margin: float) -> np.ndarray:

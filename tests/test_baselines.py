@@ -13,9 +13,10 @@ from hypothesis import strategies as st
 
 from helpers import RANDOM_STATE, assert_valid_output, pair_for, state_from_units
 from jssa.baselines import (
-    CBFFilter, CBFParams, SSMFilter, SSMParams, brake_jerk, brake_time, joint_stop_reach,
+    CBFFilter, CBFParams, SSMFilter, SSMParams,
     protective_separation_distance,
 )
+from jssa.braking import brake_jerk, brake_time, joint_stop_reach
 from jssa.geometry import OBSTACLE_ID_OFFSET
 from jssa.dynamics import TAU, cartesian_transition, step_joints
 from jssa.human import HumanPose
