@@ -152,35 +152,3 @@ def joint_stop_reach(v: np.ndarray, a: np.ndarray, amax: np.ndarray, jmax: np.nd
     fwd = stopping_distance(np.maximum(v, 0.0), a, amax, jmax)
     back = stopping_distance(np.maximum(-v, 0.0), -a, amax, jmax)
     return np.maximum(fwd, back)
-
-
-# ---- capsule distances, batched -------------------------------------------------------------
-def segment_distances(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> np.ndarray:
-    """Distance between the closest points of segments [p1, q1] and [p2, q2], for any broadcast
-    shape (..., 3) of the endpoints (m). The clamped closed form: s from the unclamped
-    minimiser, t from s, s again from the clamped t."""
-    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a = np.einsum("...i,...i->...", d1, d1)
-    e = np.einsum("...i,...i->...", d2, d2)
-    b = np.einsum("...i,...i->...", d1, d2)
-    c = np.einsum("...i,...i->...", d1, r)
-    f = np.einsum("...i,...i->...", d2, r)
-    eps = 1e-12
-    denom = a * e - b * b
-    s = np.where(denom > eps, np.clip((b * f - c * e) / np.maximum(denom, eps), 0.0, 1.0), 0.0)
-    t = np.clip((b * s + f) / np.maximum(e, eps), 0.0, 1.0)
-    t = np.where(e > eps, t, 0.0)
-    s = np.where(a > eps, np.clip((b * t - c) / np.maximum(a, eps), 0.0, 1.0), 0.0)
-    gap = r + s[..., None] * d1 - t[..., None] * d2
-    return np.sqrt(np.einsum("...i,...i->...", gap, gap))
-
-
-def capsule_clearance(robot_segments: np.ndarray, robot_radii: np.ndarray, human_segments: np.ndarray,
-                      human_radii: np.ndarray) -> np.ndarray:
-    """Surface distance of every robot capsule to every human capsule (m): robot_segments
-    (..., n_r, 2, 3), human_segments (..., n_h, 2, 3) with the same leading shape; returns
-    (..., n_r, n_h)."""
-    R = robot_segments[..., :, None, :, :]
-    H = human_segments[..., None, :, :, :]
-    d = segment_distances(R[..., 0, :], R[..., 1, :], H[..., 0, :], H[..., 1, :])
-    return d - robot_radii[:, None] - human_radii[None, :]

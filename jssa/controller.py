@@ -11,25 +11,39 @@ import numpy as np
 
 from .dynamics import TAU, step_joints
 from .geometry import CriticalPair, DistanceModel, Obstacle
+from .guard import GuardFilter, GuardParams, receiving_hand_id
 from .human import HumanPose, HumanShape, VelocityEstimator, human_capsules
 from .jpc import JerkBuffer, JerkPlanner, Plan, PlanningError
 from .robot import RobotModel
 from .multi import CONSTRAINTS, MultiJSSAFilter
-from .safety import IndexParams, InvalidParameter, make_filter
+from .safety import IndexParams, InvalidParameter, admissible_jerk, make_filter
+from .shield import BrakingShield
 from .tasks import Task, at_rest, make_task
 
 
 @dataclass
 class ControllerConfig:
-    """algorithm: jssa | ssa | none; tau (s); host_delay (s): the host's (unknown to the
-    controller) time to answer a replan request; and how human poses are trusted."""
+    """algorithm: jssa | ssa | cbf | ssm | none; tau (s); host_delay (s): the host's (unknown to
+    the controller) time to answer a replan request; and how human poses are trusted.
+
+    `paper`: the paper's integration exactly (the filter of `constraints` on the critical pair of
+    every robot x agent pair, host plans held while the filter acts, the replans on the first
+    inactive tick, no shield). Otherwise jssa is the default guard (`jssa.guard`: a row for every
+    pair that means something, fixtures and the receiving hand by their own rows) behind the
+    braking shield (`jssa.shield`), with the replans after `guard.quiet_ticks` ticks without a
+    safety action and every new plan checked against the people as they stand.
+    `human_velocity_clip` (m/s): clip each axis of the people's estimated velocity, as the
+    original code did (0.1); None: the estimate as it is."""
 
     algorithm: str = "jssa"
     params: IndexParams = field(default_factory=IndexParams)
     tau: float = TAU
     host_delay: float = 0.1
-    constraints: str = "single"      # single: the critical pair (the paper) | all: every pair nearby
-    activation: float = 0.5          # m: with constraints = all, pairs closer than this get a row
+    paper: bool = False
+    constraints: str = "single"      # with paper: single: the critical pair | all: every pair nearby
+    activation: float = 0.5          # m: with paper and constraints = all, pairs closer than this get a row
+    guard: GuardParams = field(default_factory=GuardParams)
+    human_velocity_clip: float | None = None
     tracking_timeout: float = 0.25   # s without a new human pose: tracking lost, the arm stops
     max_jump: float = 0.5            # m: a body that moves further in one sample is refused
     reacquire_ticks: int = 25        # consecutive consistent samples that re-acquire a jumped pose
@@ -67,6 +81,7 @@ class Tick:
     safety_time_s: float     # critical pair + filter
     step_time_s: float       # the whole tick
     human_segments: np.ndarray
+    braked: bool = False         # the shield replaced the filter's command by the brake
     d_person: float = math.inf   # the closest robot x person pair at x_k (m), whatever the filter guards
     violation: int = NO_VIOLATION  # below d_min at x_k: ROBOT_CAUSED or HUMAN_CAUSED (who moved into whom)
 
@@ -83,7 +98,13 @@ class Controller:
         if people < 1:
             raise ValueError(f"people = {people}: at least one person")
         self.people = people
-        self.distance = DistanceModel(robot, self.human_shape.radii, obstacles, people)
+        cfg = self.config
+        clip = cfg.human_velocity_clip
+        if clip is not None and not (math.isfinite(clip) and clip > 0):
+            raise InvalidParameter(f"human velocity clip {clip!r} must be a finite speed > 0 (m/s)")
+        self.distance = DistanceModel(robot, self.human_shape.radii, obstacles, people,
+                                      static_fixture_pairs=cfg.paper)
+        self._person_pairs = self.distance.person_pair & self.distance.movable_pair
         self.planner = JerkPlanner(robot.limits, self.config.tau, robot.plan_speed_scale, robot.min_segment_time)
         self.task = task if isinstance(task, Task) else make_task(task, robot, self.planner, waypoints, segment_time)
         self.filter = self._make_filter(self.config.algorithm, self.config.params, self.config.constraints)
@@ -108,9 +129,22 @@ class Controller:
         cfg = self.config
         if constraints not in CONSTRAINTS:
             raise InvalidParameter(f"constraints = {constraints!r}: choose single or all")
+        self.shield = None
+        if name == "jssa" and not cfg.paper:
+            self.shield = BrakingShield(self.robot, self.distance.movable, self.distance.human_radii, params.d_min,
+                                        cfg.guard.shield_margin, cfg.tau)
+            guard = GuardFilter(self.robot, params, cfg.tau, cfg.guard)
+            if self.task.name == "handover":
+                guard.receiving_hand = receiving_hand_id()
+            return guard
         if constraints == "all" and name == "jssa":
             return MultiJSSAFilter(self.robot, params, cfg.tau, cfg.activation)
         return make_filter(name, self.robot, params, cfg.tau)
+
+    @property
+    def guarded(self) -> bool:
+        """Whether the default guard runs (jssa behind the shield, not --paper)."""
+        return self.shield is not None
 
     def set_params(self, params: IndexParams) -> None:
         self.set_algorithm(self.config.algorithm, params)
@@ -118,6 +152,8 @@ class Controller:
     def set_task(self, task: Task | str, waypoints=None, segment_time: float = 1.0) -> None:
         """Give the host a new task (home | waypoints | handover); it plans at once."""
         self.task = task if isinstance(task, Task) else make_task(task, self.robot, self.planner, waypoints, segment_time)
+        if isinstance(self.filter, GuardFilter):
+            self.filter.receiving_hand = receiving_hand_id() if self.task.name == "handover" else None
         self.host_due = self.k * self.config.tau
 
     def reset(self, q: np.ndarray | None = None) -> None:
@@ -138,6 +174,9 @@ class Controller:
         self.internal_replans = 0
         self.host_replans = 0
         self._plan_disturbed = False
+        self.quiet = 0               # ticks since the last safety action
+        self._replan_pending = False  # a safety action since the last replan
+        self.plans_held = 0          # host plans not loaded: their path came too close to a person
         self.last_error: str | None = None
         self._poses: list[HumanPose | None] = [None] * self.people
         self._since_pose = 0.0
@@ -222,6 +261,9 @@ class Controller:
         else:
             segments = np.concatenate([human_capsules(p, self.human_shape) for p in poses])
         vel = self.velocity.update(segments, tau)
+        if self.config.human_velocity_clip is not None:  # the original's +-0.1 m/s per axis
+            c = self.config.human_velocity_clip
+            vel = np.minimum(np.maximum(vel, -c), c)
         v_hand = vel[2, 1]
         hand_speed = math.sqrt(float(v_hand @ v_hand))  # |v| (np.linalg.norm: the same sum, slower)
 
@@ -237,8 +279,10 @@ class Controller:
             self.host_due = t
         if self.task.follows_hand and self.task.wants_replan(self.state, hand, hand_speed) and self.host_due is None:
             self.host_due = t + self.config.host_delay
-        if self.host_due is not None and t >= self.host_due - 1e-12 and not self.was_active and not lost:
-            # (a plan that arrives while the filter is acting waits until it lets go)
+        guarded = self.shield is not None
+        if self.host_due is not None and t >= self.host_due - 1e-12 and not lost and (guarded or not self.was_active):
+            # (--paper: a plan that arrives while the filter is acting waits until it lets go;
+            # the guard loads it at once, and its filter and shield guard it)
             self.host_due = None
             try:
                 plan = self.task.plan(self.state, hand)
@@ -246,6 +290,10 @@ class Controller:
                 self.last_error = str(e)
                 self.host_due = t + self.config.host_delay  # ask again
                 plan = None
+            if plan is not None and guarded and not self._plan_is_clear(plan, segments):
+                plan = None                                 # it would drive into a person: ask again
+                self.plans_held += 1
+                self.host_due = t + self.config.host_delay
             if plan is not None:
                 self.buffer.load(plan)
                 self._plan_disturbed = False
@@ -264,40 +312,62 @@ class Controller:
         t1 = time.perf_counter()
         self.robot.prepare(self.q, self.dq, self.ddq)  # placements and derivatives, once per tick
         self._x_k = (self.q, self.dq, self.ddq)
-        pair = self.distance.critical_pair(segments, vel)
+        # (the guard's critical pair is the closest person pair an arm motion can change)
+        pair = self.distance.critical_pair(segments, vel, self._person_pairs if guarded else None)
         if getattr(self.filter, "wants_all_pairs", False):
             others = self.filter.candidate_pairs(self.distance, segments, vel, self.config.activation)
             out = self.filter(self.q, self.dq, self.ddq, u_nom, pair, others)
         else:
             out = self.filter(self.q, self.dq, self.ddq, u_nom, pair)
+        u, braked = out.u, False
+        if guarded:  # the braking shield: keep u only if the arm can still stop clear of everyone
+            lo, hi = admissible_jerk(self.ddq, self.robot.limits, tau, self.q, self.dq)
+            u, braked = self.shield(self._x_k, out.u, lo, hi, segments, vel, pair.distance)
+        action = out.active or braked
         t2 = time.perf_counter()
 
-        self.q, self.dq, self.ddq = step_joints(self.q, self.dq, self.ddq, out.u, tau)
+        self.q, self.dq, self.ddq = step_joints(self.q, self.dq, self.ddq, u, tau)
 
-        if out.active:
+        if action:
             self._plan_disturbed = True
-        if out.active and not self.was_active:
+        if action and not self.was_active:
             self.triggers += 1
-        if self.was_active and not out.active:
-            # back in the safe set: come to rest where we are, ask the host for a new plan
+        if guarded:
+            # after `quiet_ticks` ticks without a safety action: come to rest where we are and
+            # ask the host for a new plan (the original waits 6 safe ticks)
+            self.quiet = 0 if action else self.quiet + 1
+            self._replan_pending |= action
+            replan = self._replan_pending and self.quiet >= self.config.guard.quiet_ticks
+            if replan:
+                self._replan_pending = False
+        else:
+            replan = self.was_active and not action  # --paper: on the first inactive tick
+        if replan:
             self._load_stop()
             if not internal_replan:
                 self.internal_replans += 1
             internal_replan = True
             self.host_due = t + tau + self.config.host_delay
-        self.was_active = out.active
+        self.was_active = action
         if out.infeasible:
             self.infeasible_count += 1
         d_person, violation = self._who_moved(segments, vel)
         self.k += 1
         return Tick(
-            k=self.k - 1, t=t, q=self.q, dq=self.dq, ddq=self.ddq, u_nominal=u_nom, u=out.u, pair=pair,
-            d=out.d, d_dot=out.d_dot, d_ddot=out.d_ddot, phi=out.phi, active=out.active,
+            k=self.k - 1, t=t, q=self.q, dq=self.dq, ddq=self.ddq, u_nominal=u_nom, u=u, pair=pair,
+            d=out.d, d_dot=out.d_dot, d_ddot=out.d_ddot, phi=out.phi, active=action,
             infeasible=out.infeasible, rel_velocity=out.rel_velocity, rel_acceleration=out.rel_acceleration,
             internal_replan=internal_replan, host_replan=host_replan, tracking_lost=lost, safety_time_s=t2 - t1,
             step_time_s=time.perf_counter() - t0, human_segments=segments, d_person=d_person,
-            violation=violation,
+            violation=violation, braked=braked,
         )
+
+    def _plan_is_clear(self, plan: Plan, segments: np.ndarray) -> bool:
+        """Whether a plan may be loaded: its path never brings the arm closer to a person (as
+        they stand) than d_min + plan_margin, or than the arm is now if it is closer already."""
+        need = self.config.params.d_min + self.config.guard.plan_margin
+        now = float(self.distance.person_distances()[self.distance.movable_pair].min())
+        return self.shield.plan_clearance(self.state, plan.jerks, segments) >= min(need, now - 1e-3)
 
     def _who_moved(self, segments: np.ndarray, vel: np.ndarray) -> tuple[float, int]:
         """The closest robot x person distance at x_k (m) and, below d_min, who moved into whom:

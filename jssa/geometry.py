@@ -112,13 +112,80 @@ def segment_closest_points(p1, q1, p2, q2) -> tuple[np.ndarray, np.ndarray, floa
     return p1 + s * d1, p2 + t * d2, s, t
 
 
+# ---- capsule distances, batched (numpy over many pairs at once) ------------------------------
+def segment_parameters(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The closest points of segments [p1, q1] and [p2, q2] as c1 = p1 + s (q1 - p1),
+    c2 = p2 + t (q2 - p2), for any broadcast shape (..., 3) of the endpoints: (s, t). The clamped
+    closed form: s from the unclamped minimiser, t from s, s again from the clamped t."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a = np.einsum("...i,...i->...", d1, d1)
+    e = np.einsum("...i,...i->...", d2, d2)
+    b = np.einsum("...i,...i->...", d1, d2)
+    c = np.einsum("...i,...i->...", d1, r)
+    f = np.einsum("...i,...i->...", d2, r)
+    eps = 1e-12
+    denom = a * e - b * b
+    s = np.where(denom > eps, np.clip((b * f - c * e) / np.maximum(denom, eps), 0.0, 1.0), 0.0)
+    t = np.clip((b * s + f) / np.maximum(e, eps), 0.0, 1.0)
+    t = np.where(e > eps, t, 0.0)
+    s = np.where(a > eps, np.clip((b * t - c) / np.maximum(a, eps), 0.0, 1.0), 0.0)
+    return s, t
+
+
+def segment_distances(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Distance between the closest points of segments [p1, q1] and [p2, q2] (m), any broadcast
+    shape (..., 3) of the endpoints."""
+    s, t = segment_parameters(p1, q1, p2, q2)
+    gap = (p1 - p2) + s[..., None] * (q1 - p1) - t[..., None] * (q2 - p2)
+    return np.sqrt(np.einsum("...i,...i->...", gap, gap))
+
+
+def capsule_clearance(robot_segments: np.ndarray, robot_radii: np.ndarray, human_segments: np.ndarray,
+                      human_radii: np.ndarray) -> np.ndarray:
+    """Surface distance of every robot capsule to every human capsule (m): robot_segments
+    (..., n_r, 2, 3), human_segments (..., n_h, 2, 3) with the same leading shape; returns
+    (..., n_r, n_h)."""
+    R = robot_segments[..., :, None, :, :]
+    H = human_segments[..., None, :, :, :]
+    d = segment_distances(R[..., 0, :], R[..., 1, :], H[..., 0, :], H[..., 1, :])
+    return d - robot_radii[:, None] - human_radii[None, :]
+
+
+def movable_capsules(robot: RobotModel, samples: int = 3) -> np.ndarray:
+    """Per robot capsule: whether any joint motion moves a point of its axis (bool). A capsule
+    whose axis lies on its joint's rotation axis (the base, turning about itself) has a zero
+    point Jacobian at both ends in every posture: no jerk changes its distance to anything."""
+    model = robot.model
+    data = model.createData()
+    rng = np.random.default_rng(0)
+    moves = np.zeros(len(robot.capsules), dtype=bool)
+    lo = np.where(np.isfinite(model.lowerPositionLimit), model.lowerPositionLimit, -math.pi)
+    hi = np.where(np.isfinite(model.upperPositionLimit), model.upperPositionLimit, math.pi)
+    for _ in range(samples):
+        q = rng.uniform(lo, hi)
+        pin.computeJointJacobians(model, data, q)
+        for i, (joint, ends) in enumerate(zip(robot.capsule_joint, robot.capsule_in_joint)):
+            Jj = pin.getJointJacobian(model, data, joint, pin.LOCAL_WORLD_ALIGNED)
+            M = data.oMi[joint]
+            for e in ends:
+                r = M.rotation @ e                       # the point from the joint origin, world axes
+                Jp = Jj[:3] - np.cross(r, Jj[3:].T).T    # v = v_o + w x r
+                moves[i] |= bool(np.abs(Jp).max() > 1e-9)
+    return moves
+
+
 class DistanceModel:
     """Every robot capsule against every agent, in one pinocchio GeometryModel."""
 
-    def __init__(self, robot: RobotModel, human_radii: np.ndarray, obstacles: list[Obstacle] = (), people: int = 1):
+    def __init__(self, robot: RobotModel, human_radii: np.ndarray, obstacles: list[Obstacle] = (), people: int = 1,
+                 static_fixture_pairs: bool = True):
         """`people` persons of the capsules `human_radii` (6 each); their capsules are then posed
-        as one (6 people, 2, 3) array, person after person."""
+        as one (6 people, 2, 3) array, person after person. `static_fixture_pairs=False` leaves
+        out the pairs of a robot capsule that no joint moves (`movable_capsules`) with a fixture:
+        their distance is a constant that would stand for the person (the paper's model, and
+        `--paper`, keep them)."""
         self.robot = robot
+        self.movable = movable_capsules(robot)
         gm = pin.GeometryModel()
         self.robot_geoms: list[int] = []
         for cap, joint, (a, b) in zip(robot.capsules, robot.capsule_joint, robot.capsule_in_joint):
@@ -155,6 +222,8 @@ class DistanceModel:
                 gm.addCollisionPair(pin.CollisionPair(rg, hg))
                 self.pair_info.append((ri, self.human_ids[hi], float(self.human_radii[hi])))
             for k, og in enumerate(self.obstacle_geoms):
+                if not static_fixture_pairs and not self.movable[ri]:
+                    continue
                 gm.addCollisionPair(pin.CollisionPair(rg, og))
                 ob = self.obstacles[k]
                 self.pair_info.append((ri, OBSTACLE_ID_OFFSET + k, ob.radius if ob.kind == "capsule" else 0.0))
@@ -163,6 +232,7 @@ class DistanceModel:
         self.pair_human_row = np.array([human_index(a, per) if a < OBSTACLE_ID_OFFSET else -1
                                         for _, a, _ in self.pair_info], dtype=int)
         self.person_pair = self.pair_human_row >= 0
+        self.movable_pair = self.movable[self.pair_robot]
         self.geom_model = gm
         self.geom_data = gm.createData()
         self._closest = 0
@@ -207,14 +277,18 @@ class DistanceModel:
         self._human_cache[...] = segments
         self._human_axes[...] = axes
 
-    def critical_pair(self, human_segments: np.ndarray, human_velocity: np.ndarray) -> CriticalPair:
-        """The closest pair over all robot x agent pairs, for the placements of the last
-        `robot.forward(q)` (or `robot.prepare`) call and the given human capsules (6, 2, 3) and their endpoint
-        velocities (6, 2, 3) (m, m/s)."""
+    def critical_pair(self, human_segments: np.ndarray, human_velocity: np.ndarray,
+                      among: np.ndarray | None = None) -> CriticalPair:
+        """The closest pair over all robot x agent pairs (or over the pairs where `among`, a bool
+        per pair, holds), for the placements of the last `robot.forward(q)` (or `robot.prepare`)
+        call and the given human capsules (6, 2, 3) and their endpoint velocities (6, 2, 3)
+        (m, m/s). Every pair's distance is computed (`distances`)."""
         robot = self.robot
         self.set_human(human_segments)
         pin.updateGeometryPlacements(robot.model, robot.data, self.geom_model, self.geom_data)
         k = pin.computeDistances(self.geom_model, self.geom_data)
+        if among is not None:
+            k = int(np.argmin(np.where(among, self.distances(), np.inf)))
         self._closest = k
         return self._pair(k, human_segments, human_velocity)
 

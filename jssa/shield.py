@@ -1,0 +1,131 @@
+"""The braking shield: after the QP, a jerk is kept only if the arm can still stop from where it
+takes the arm.
+
+Every tick, for the command u the filter chose, the shield follows the time-optimal bounded-jerk
+brake (`jssa.braking`) from x_{k+1} = f(x_k, u) and measures, at a few times along it, the
+distance from every movable robot capsule to every person, with the people held where they are
+and moving on at their estimated velocity (two predictions). u is kept when that brake path stays
+d_min + margin clear of everyone, or when it keeps more clearance than braking now would (the
+filter's evasion, kept); otherwise the arm brakes now. The brake from x_{k+1} was itself checked
+on the tick before, so braking is always an option that was verified against the people as they
+were then: the failsafe of the SaRA shield (`../shared/reference/facts.md`, section 5), with the
+evasion of JSSA kept wherever it is safe.
+
+Far from everyone the check is skipped: when the closest person is further than d_min + margin
+plus how far the arm's points and the people can travel during the brake, no sample can fail.
+The same clearance, along a new plan's path with the people as they stand, tells whether a plan
+may be loaded (`plan_clearance`): a replan never drives the arm back into a person.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+
+from .braking import brake_jerk, brake_profile
+from .geometry import capsule_clearance
+from .dynamics import step_joints
+from .jpc import rollout
+from .robot import RobotModel
+
+
+def arm_reach(robot: RobotModel) -> float:
+    """An upper bound (m) of the distance from any joint axis to any point of a capsule after
+    it: the sum of the joint offsets plus the farthest capsule end and its radius. A joint
+    turning by dq moves no capsule point further than this times |dq|."""
+    offsets = sum(float(np.linalg.norm(robot.model.jointPlacements[j].translation)) for j in range(1, robot.model.njoints))
+    ends = max(float(max(np.linalg.norm(a), np.linalg.norm(b))) + c.radius
+               for c, (a, b) in zip(robot.capsules, robot.capsule_in_joint))
+    return offsets + ends
+
+
+class BrakingShield:
+    """The shield of one robot among people (module docstring). `d_min` and `margin` in m;
+    `samples`: times along a brake path at which the distances are measured."""
+
+    def __init__(self, robot: RobotModel, movable: np.ndarray, human_radii: np.ndarray, d_min: float,
+                 margin: float, tau: float, samples: int = 6):
+        self.robot = robot
+        self.data = robot.model.createData()   # its own: the tick's kinematics stay in robot.data
+        self.movable = np.flatnonzero(movable)
+        self.robot_radii = np.array([robot.capsules[i].radius for i in self.movable])
+        self.human_radii = np.asarray(human_radii, dtype=float)
+        self.d_min = d_min
+        self.margin = margin
+        self.tau = tau
+        self.fractions = np.linspace(0.0, 1.0, samples)
+        self.reach = arm_reach(robot)
+        lim = robot.limits
+        self.amax, self.jmax = lim.acceleration, lim.jerk
+        self.brakes = 0    # ticks on which the shield replaced the filter's command
+
+    def segments(self, qs: np.ndarray) -> np.ndarray:
+        """World endpoints of the movable capsules at each posture of qs (m x n): (m, c, 2, 3)."""
+        model, data = self.robot.model, self.data
+        out = np.empty((len(qs), len(self.movable), 2, 3))
+        joints = self.robot.capsule_joint
+        ends = self.robot.capsule_in_joint
+        for s, q in enumerate(qs):
+            pin.forwardKinematics(model, data, q)
+            for c, i in enumerate(self.movable.tolist()):
+                M = data.oMi[joints[i]]
+                a, b = ends[i]
+                out[s, c, 0] = M.act(a)
+                out[s, c, 1] = M.act(b)
+        return out
+
+    def clearance(self, qs: np.ndarray, times: np.ndarray, human_segments: np.ndarray,
+                  human_velocity: np.ndarray | None) -> float:
+        """The smallest robot x person surface distance (m) over the postures qs at the times
+        (s), the people held still and, with `human_velocity`, also moved on at it."""
+        robot = self.segments(qs)
+        still = capsule_clearance(robot, self.robot_radii, np.broadcast_to(human_segments, (len(qs),) + human_segments.shape),
+                                  self.human_radii)
+        worst = float(still.min())
+        if human_velocity is not None:
+            moved = human_segments[None] + times[:, None, None, None] * human_velocity[None]
+            worst = min(worst, float(capsule_clearance(robot, self.robot_radii, moved, self.human_radii).min()))
+        return worst
+
+    def brake_clearance(self, q, dq, ddq, human_segments, human_velocity, d_person: float) -> float:
+        """The clearance along the brake from (q, dq, ddq); inf when it cannot come near
+        d_min + margin (the travel bound of the module docstring)."""
+        profile = brake_profile(q, dq, ddq, self.amax, self.jmax)
+        T = float(profile.duration.max())
+        times = T * self.fractions
+        qs, _, _ = profile.state_at(times)
+        travel = self.reach * float(np.abs(qs - q).max(axis=0).sum())
+        v_h = float(np.sqrt(np.vecdot(human_velocity, human_velocity).max())) if human_velocity is not None else 0.0
+        if d_person - travel - v_h * T > self.d_min + self.margin:
+            return math.inf
+        return self.clearance(qs, times, human_segments, human_velocity)
+
+    def __call__(self, x_k: tuple[np.ndarray, np.ndarray, np.ndarray], u: np.ndarray, lo: np.ndarray,
+                 hi: np.ndarray, human_segments: np.ndarray, human_velocity: np.ndarray,
+                 d_person: float) -> tuple[np.ndarray, bool]:
+        """The command to integrate at x_k (q, dq, ddq): u when its brake path is clear (or
+        clearer than braking now), else the brake's jerk (clipped to U = [lo, hi]). Returns
+        (command, braked). `d_person`: the closest movable robot x person distance at x_k (m)."""
+        q, dq, ddq = x_k
+        tau = self.tau
+        need = self.d_min + self.margin
+        kept = self.brake_clearance(*step_joints(q, dq, ddq, u, tau), human_segments, human_velocity, d_person)
+        if kept >= need:
+            return u, False
+        brake = np.minimum(np.maximum(brake_jerk(dq, ddq, self.amax, self.jmax, tau), lo), hi)
+        braking = self.brake_clearance(*step_joints(q, dq, ddq, brake, tau), human_segments, human_velocity, d_person)
+        if kept > braking:
+            return u, False
+        self.brakes += 1
+        return brake, True
+
+    def plan_clearance(self, x0: np.ndarray, jerks: np.ndarray, human_segments: np.ndarray, every: int = 8) -> float:
+        """The smallest robot x person distance (m) along a plan of jerks from state x0 (3 x n),
+        every `every` ticks and at its end, with the people as they stand."""
+        if len(jerks) == 0:
+            return math.inf
+        states = rollout(x0, jerks, self.tau)
+        idx = np.unique(np.r_[np.arange(0, len(jerks), every), len(jerks) - 1])
+        return self.clearance(states[idx, 0], idx * self.tau, human_segments, None)
