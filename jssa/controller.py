@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .dynamics import TAU, step_joints
-from .geometry import CriticalPair, DistanceModel, Obstacle
+from .geometry import CriticalPair, DistanceModel, Obstacle, human_index
 from .guard import GuardFilter, GuardParams, receiving_hand_id
 from .human import HumanPose, HumanShape, VelocityEstimator, human_capsules
 from .jpc import JerkBuffer, JerkPlanner, Plan, PlanningError
@@ -53,6 +53,9 @@ ROBOT_SPEED_TOWARD = 0.05
 """m/s: a tick below d_min is the robot's fault when the robot's point of a pair below d_min
 moves toward that person faster than this, whatever the person did."""
 NO_VIOLATION, HUMAN_CAUSED, ROBOT_CAUSED = 0, 1, 2
+PACE_STEP, MAX_PACE = 1.0, 1.0
+"""The guard's host slows down: each replan after a safety action stretches the next plans by
+PACE_STEP, up to MAX_PACE times their time, until a plan runs through untouched."""
 
 
 @dataclass
@@ -106,7 +109,8 @@ class Controller:
                                       static_fixture_pairs=cfg.paper)
         self._person_pairs = self.distance.person_pair & self.distance.movable_pair
         self.planner = JerkPlanner(robot.limits, self.config.tau, robot.plan_speed_scale, robot.min_segment_time)
-        self.task = task if isinstance(task, Task) else make_task(task, robot, self.planner, waypoints, segment_time)
+        self.task = task if isinstance(task, Task) else make_task(task, robot, self.planner, waypoints, segment_time,
+                                                                  self.config.paper)
         self.filter = self._make_filter(self.config.algorithm, self.config.params, self.config.constraints)
         self.buffer = JerkBuffer(robot.nq)
         self.velocity = VelocityEstimator()
@@ -151,7 +155,8 @@ class Controller:
 
     def set_task(self, task: Task | str, waypoints=None, segment_time: float = 1.0) -> None:
         """Give the host a new task (home | waypoints | handover); it plans at once."""
-        self.task = task if isinstance(task, Task) else make_task(task, self.robot, self.planner, waypoints, segment_time)
+        self.task = task if isinstance(task, Task) else make_task(task, self.robot, self.planner, waypoints, segment_time,
+                                                                  self.config.paper)
         if isinstance(self.filter, GuardFilter):
             self.filter.receiving_hand = receiving_hand_id() if self.task.name == "handover" else None
         self.host_due = self.k * self.config.tau
@@ -271,15 +276,17 @@ class Controller:
         # filter changed is planned again toward the same goal), or a plan when asked for (a
         # replan request is answered after the host's delay)
         host_replan = internal_replan = False
+        guarded = self.shield is not None
         if self.buffer.remaining == 0 and self.buffer.plan.goals and self.host_due is None:
             reached = np.max(np.abs(self.q - self.buffer.plan.goals[-1])) < np.radians(0.5) and at_rest(self.state, 1e-3)
             if reached or not self._plan_disturbed:
                 self.task.finished_plan(self.buffer.plan)
+            if guarded and not self._plan_disturbed:
+                self.task.pace = 1.0    # a plan ran through untouched: the host's own pace again
             self.buffer.clear()
             self.host_due = t
         if self.task.follows_hand and self.task.wants_replan(self.state, hand, hand_speed) and self.host_due is None:
             self.host_due = t + self.config.host_delay
-        guarded = self.shield is not None
         if self.host_due is not None and t >= self.host_due - 1e-12 and not lost and (guarded or not self.was_active):
             # (--paper: a plan that arrives while the filter is acting waits until it lets go;
             # the guard loads it at once, and its filter and shield guard it)
@@ -314,7 +321,11 @@ class Controller:
         self._x_k = (self.q, self.dq, self.ddq)
         # (the guard's critical pair is the closest person pair an arm motion can change)
         pair = self.distance.critical_pair(segments, vel, self._person_pairs if guarded else None)
-        if getattr(self.filter, "wants_all_pairs", False):
+        if guarded:
+            fixtures = self.filter.fixture_pairs(self.distance, segments, vel)
+            out = self.filter(self.q, self.dq, self.ddq, u_nom, pair, fixtures, segments, vel,
+                              self.distance.human_radii, self.distance.movable)
+        elif getattr(self.filter, "wants_all_pairs", False):
             others = self.filter.candidate_pairs(self.distance, segments, vel, self.config.activation)
             out = self.filter(self.q, self.dq, self.ddq, u_nom, pair, others)
         else:
@@ -340,6 +351,7 @@ class Controller:
             replan = self._replan_pending and self.quiet >= self.config.guard.quiet_ticks
             if replan:
                 self._replan_pending = False
+                self.task.pace = min(MAX_PACE, PACE_STEP * self.task.pace)  # the host plans slower
         else:
             replan = self.was_active and not action  # --paper: on the first inactive tick
         if replan:
@@ -367,7 +379,9 @@ class Controller:
         they stand) than d_min + plan_margin, or than the arm is now if it is closer already."""
         need = self.config.params.d_min + self.config.guard.plan_margin
         now = float(self.distance.person_distances()[self.distance.movable_pair].min())
-        return self.shield.plan_clearance(self.state, plan.jerks, segments) >= min(need, now - 1e-3)
+        hand = self.filter.receiving_hand
+        goal_row = None if hand is None else human_index(hand)
+        return self.shield.plan_clearance(self.state, plan.jerks, segments, goal_row=goal_row) >= min(need, now - 1e-3)
 
     def _who_moved(self, segments: np.ndarray, vel: np.ndarray) -> tuple[float, int]:
         """The closest robot x person distance at x_k (m) and, below d_min, who moved into whom:

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import CriticalPair, DistanceModel, human_agent_id
+from .geometry import CriticalPair, DistanceModel, human_agent_id, human_index, segment_parameters
 from .human import RIGHT_ARM
 from .multi import MultiRowQP
 from .safety import (
@@ -44,8 +44,8 @@ class GuardParams:
 
     activation: float = 0.5        # m: person pairs closer than this get a row (and those with phi >= 0)
     fixture_d_min: float = 0.02    # m: the margin kept from fixtures
-    fixture_lambda1: float = 0.2   # s
-    fixture_lambda2: float = 0.01  # s^2 (1 + 0.2 s + 0.01 s^2 = (1 + 0.1 s)^2: a double root at -10)
+    fixture_lambda1: float = 0.1   # s
+    fixture_lambda2: float = 0.0025  # s^2 (1 + 0.1 s + 0.0025 s^2 = (1 + 0.05 s)^2: a double root at -20)
     fixture_activation: float = 0.3  # m: fixture pairs closer than this get a row
     hand_speed: float = 0.25       # m/s: cap of the speed toward the receiving hand (ISO 10218-1)
     hand_lambda: float = 0.1       # s: time constant of that cap's row
@@ -125,7 +125,6 @@ class GuardFilter(JSSAFilter):
     """JSSA with a row for every pair that means something (module docstring)."""
 
     name = "jssa"
-    wants_all_pairs = True
 
     def __init__(self, robot, params: IndexParams, tau: float, guard: GuardParams | None = None):
         super().__init__(robot, params, tau)
@@ -135,74 +134,189 @@ class GuardFilter(JSSAFilter):
         self.rows = 0
         g = self.guard
         self._fixture_w = np.array([1.0, g.fixture_lambda1, g.fixture_lambda2])
+        self._capsule_index = np.array([c.id for c in robot.capsules])  # capsule index -> link id
         self._hand_w = np.array([0.0, -1.0, -g.hand_lambda])
 
-    def candidate_pairs(self, distance: DistanceModel, human_segments: np.ndarray, human_velocity: np.ndarray,
-                        activation: float | None = None) -> list[CriticalPair]:
-        """Every pair of a movable robot capsule that may need a row, the critical pair of the
-        last `critical_pair` call left out: person pairs closer than `activation` or whose index
-        may be non-negative (the bound of `MultiJSSAFilter.candidate_pairs`), fixture pairs closer
-        than `fixture_activation` or whose fixture index may be non-negative."""
-        p, g = self.params, self.guard
+    def fixture_pairs(self, distance: DistanceModel, human_segments: np.ndarray,
+                      human_velocity: np.ndarray) -> list[CriticalPair]:
+        """The fixture pairs of movable robot capsules that need a row, from the distances of the
+        last `critical_pair` call: closer than `fixture_activation`, or whose fixture index may be
+        non-negative (psi <= d_f - d + l1 v_M + l2 a_M, the capsule's largest point speed and
+        acceleration)."""
+        g = self.guard
+        fixture = ~distance.person_pair & distance.movable_pair
+        if not fixture.any():
+            return []
         d = distance.distances()
         v_robot, a_robot = self.robot.capsule_motion_bounds()
-        v_human = np.sqrt(np.vecdot(human_velocity, human_velocity)).max(axis=1)
-        rows = distance.pair_human_row
-        person = rows >= 0
-        v_h = np.where(person, v_human[np.maximum(rows, 0)], 0.0)
         ri = distance.pair_robot
-        phi_max = p.d_min * p.d_min - d * d + p.lambda1 * (v_robot[ri] + v_h) + p.lambda2 * a_robot[ri]
         psi_max = g.fixture_d_min - d + g.fixture_lambda1 * v_robot[ri] + g.fixture_lambda2 * a_robot[ri]
-        act = g.activation if activation is None else activation
-        keep = np.where(person, (d < act) | (phi_max >= 0.0), (d < g.fixture_activation) | (psi_max >= 0.0))
-        return distance.other_pairs(keep & distance.movable_pair, human_segments, human_velocity)
+        keep = fixture & ((d < g.fixture_activation) | (psi_max >= 0.0))
+        return [distance.pair(k, human_segments, human_velocity) for k in np.flatnonzero(keep).tolist()]
 
-    def pair_row(self, q, dq, ddq, pair: CriticalPair):
-        """(L, S, index, delta) of one pair, by its kind: the person's JSSA row (13) with the
-        switching bound, the fixture's linear row, or the receiving hand's speed cap."""
+    def fixture_row(self, q, dq, ddq, pair: CriticalPair) -> tuple[np.ndarray, float]:
+        """The fixture's linear row: psi(x_{k+1}) <= its decay bound (`decay_bound`)."""
         g, tau = self.guard, self.tau
         pk, delta = self._kinematics(q, dq, ddq, pair)
-        r = pair.radius_sum
+        d, d_dot, d_ddot = distance_derivatives(delta, pair.radius_sum)
         Delta = predicted_relative_state(pk.p, pk.v, pk.a, pk.drift, pair.agent_point, pair.agent_velocity, tau)
-        BJ = self.BC @ pk.J
-        if not pair.agent_is_human:
-            d, d_dot, d_ddot = distance_derivatives(delta, r)
-            psi = fixture_index(d, d_dot, d_ddot, g)
-            L, S = linear_row(Delta, BJ, r, self._fixture_w, g.fixture_d_min, decay_bound(psi, tau, g.fixture_lambda1))
-            return L, S, psi, delta
-        if pair.agent_id == self.receiving_hand:
-            d, d_dot, d_ddot = distance_derivatives(delta, r)
-            chi = approach_speed_index(d_dot, d_ddot, g)
-            L, S = linear_row(Delta, BJ, r, self._hand_w, -g.hand_speed, decay_bound(chi, tau, g.hand_lambda))
-            return L, S, chi, delta
-        L, S, phi, _, _, delta = self.constraint_row(q, dq, ddq, pair)
-        return L, S, phi, delta
+        bound = decay_bound(fixture_index(d, d_dot, d_ddot, g), tau, g.fixture_lambda1)
+        return linear_row(Delta, self.BC @ pk.J, pair.radius_sum, self._fixture_w, g.fixture_d_min, bound)
 
-    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair, others: list[CriticalPair] = ()) -> FilterOutput:
-        """The rows of `pair` (the closest movable person pair) and of `others`, in one QP.
-        `active` when the rows changed the command (a clip to U alone is not a safety action)."""
-        lo, hi = admissible_jerk(ddq, self.robot.limits, self.tau, q, dq)
+    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair, fixtures: list[CriticalPair],
+                 human_segments: np.ndarray, human_velocity: np.ndarray, human_radii: np.ndarray,
+                 movable: np.ndarray) -> FilterOutput:
+        """One QP over the rows of every person pair that is near or may reach phi >= 0 this
+        tick, the receiving hand's speed caps and the `fixtures` rows. `pair`: the closest
+        movable person pair (telemetry: its d, d-dot, d-ddot, phi). `active` when the rows
+        changed the command (a clip to U alone is not a safety action)."""
+        p, g, tau = self.params, self.guard, self.tau
+        lo, hi = admissible_jerk(ddq, self.robot.limits, tau, q, dq)
+        pp = person_pairs(self.robot, movable, q, dq, ddq, human_segments, human_velocity, human_radii, tau)
+        _, d, d_dot, d_ddot = batch_derivatives(pp.delta, pp.radius_sum)
+        phi = p.d_min * p.d_min - d * d - p.lambda1 * d_dot - p.lambda2 * d_ddot
+        # how far phi can rise in one tick: tau |phi-dot|, with the point's jerk at most |J| jmax
+        jerk_reach = np.abs(pp.BJ[:, 6:9]).sum(axis=1) @ self.robot.limits.jerk / tau
+        slack = tau * (2.0 * np.abs(d * d_dot) + p.lambda1 * np.abs(d_ddot) + p.lambda2 * jerk_reach)
+        hand = pp.human == (-1 if self.receiving_hand is None else human_index(self.receiving_hand))
+        keep = ((d < g.activation) | (phi >= -slack)) & ~hand
         Ls, Ss, ds = [], [], []
-        for other in (pair, *others):
-            L, S, index, delta = self.pair_row(q, dq, ddq, other)
-            if other is pair:
-                delta0 = delta
-            Ls.append(L)
-            Ss.append(S)
-            ds.append(other.distance if other.agent_is_human else other.distance + 1.0)  # people give way last
-        d, d_dot, d_ddot = distance_derivatives(delta0, pair.radius_sum)
-        phi = safety_index(d, d_dot, d_ddot, self.params)
-        L, S = np.vstack(Ls), np.array(Ss)
-        self.rows = len(S)
+        if keep.any():
+            L, S = jssa_rows(pp.take(keep), phi[keep], d[keep], d_dot[keep], p, tau)
+            Ls.append(L), Ss.append(S), ds.append(d[keep])
+        for i in np.flatnonzero(hand & (d < g.activation)).tolist():
+            chi = approach_speed_index(d_dot[i], d_ddot[i], g)
+            L, S = linear_row(pp.Delta[i], pp.BJ[i], pp.radius_sum[i], self._hand_w, -g.hand_speed,
+                              decay_bound(chi, tau, g.hand_lambda))
+            Ls.append(L[None]), Ss.append([S]), ds.append([d[i]])
+        for f in fixtures:
+            L, S = self.fixture_row(q, dq, ddq, f)
+            Ls.append(L[None]), Ss.append([S]), ds.append([f.distance + 100.0])  # the people give way last
+        # telemetry: the critical pair's own figures
+        c = int(np.flatnonzero((self._capsule_index[pp.robot] == pair.robot_link)
+                               & (pp.human == (human_index(pair.agent_id) if pair.agent_is_human else -1)))[0]) \
+            if pair.agent_is_human and len(pp.robot) else None
+        out = dict(d=pair.distance, d_dot=float(d_dot[c]) if c is not None else 0.0,
+                   d_ddot=float(d_ddot[c]) if c is not None else 0.0, phi=float(phi[c]) if c is not None else -math.inf)
+        speeds = self._relative_speeds(pp.delta[c]) if c is not None else (0.0, 0.0)
         u0 = np.minimum(np.maximum(u_nom, lo), hi)
-        out = dict(d=pair.distance, d_dot=d_dot, d_ddot=d_ddot, phi=phi)
-        speeds = self._relative_speeds(delta0)
+        self.rows = sum(len(x) for x in Ss)
+        if not Ls:
+            return FilterOutput(u0, False, False, rel_velocity=speeds[0], rel_acceleration=speeds[1], **out)
+        L, S = np.vstack(Ls), np.concatenate([np.atleast_1d(np.asarray(x, dtype=float)) for x in Ss])
         if np.all(L @ u0 >= S):
             return FilterOutput(u0, False, False, rel_velocity=speeds[0], rel_acceleration=speeds[1], **out)
-        u, infeasible = self.multi_qp.solve(u_nom, L, S, np.array(ds), lo, hi)
+        u, infeasible = self.multi_qp.solve(u_nom, L, S, np.concatenate([np.atleast_1d(x) for x in ds]), lo, hi)
         return FilterOutput(u, True, infeasible, rel_velocity=speeds[0], rel_acceleration=speeds[1], **out)
 
 
 def receiving_hand_id() -> int:
     """Agent id of the hand a handover delivers to: the first person's right arm."""
     return human_agent_id(0, RIGHT_ARM)
+
+
+# ---- every robot x person pair at once ------------------------------------------------------
+@dataclass
+class PersonPairs:
+    """Every movable robot capsule x person capsule pair at x_k, batched over m pairs (m, ...):
+    the capsules' indices, the closest points M and H on the two axes, the radius sum, the
+    relative state delta = M - H (9) of (9) at x_k and Delta (11) at k+1 with zero jerk, and
+    B^C J (9 x n), the map from the joint jerk to delta_{k+1}."""
+
+    robot: np.ndarray       # (m,) robot capsule index
+    human: np.ndarray       # (m,) row of the human capsule
+    M: np.ndarray           # (m, 3)
+    H: np.ndarray           # (m, 3)
+    radius_sum: np.ndarray  # (m,)
+    v_H: np.ndarray         # (m, 3)
+    delta: np.ndarray       # (m, 9)
+    Delta: np.ndarray       # (m, 9)
+    BJ: np.ndarray          # (m, 9, n)
+
+    def take(self, keep: np.ndarray) -> "PersonPairs":
+        return PersonPairs(*(getattr(self, f)[keep] for f in self.__dataclass_fields__))
+
+
+def person_pairs(robot, movable: np.ndarray, q, dq, ddq, human_segments: np.ndarray, human_velocity: np.ndarray,
+                 human_radii: np.ndarray, tau: float) -> PersonPairs:
+    """Every movable robot capsule x human capsule pair (the state of the last `robot.prepare`).
+
+    The kinematics of a point of a rigid body (position, velocity, classic acceleration, Jacobian
+    and jerk drift of (10)) are affine in the point, so those of the closest point M at s along a
+    capsule's axis interpolate those of its two ends: two `point_kinematics` calls per capsule
+    serve every pair. H's velocity interpolates its capsule's endpoint velocities likewise."""
+    caps = np.flatnonzero(movable)
+    ends = [[robot.point_kinematics(q, dq, ddq, robot.capsule_joint[c], e) for e in robot.capsule_in_joint[c]]
+            for c in caps.tolist()]
+    P = np.array([[k.p for k in e] for e in ends])            # (c, 2, 3)
+    V = np.array([[k.v for k in e] for e in ends])
+    A = np.array([[k.a for k in e] for e in ends])
+    Dr = np.array([[k.drift for k in e] for e in ends])
+    Jm = np.array([[k.J for k in e] for e in ends])           # (c, 2, 3, n)
+    nc, nh = len(caps), len(human_segments)
+    s, t = segment_parameters(P[:, None, 0], P[:, None, 1], human_segments[None, :, 0], human_segments[None, :, 1])
+    s, t = s.ravel(), t.ravel()                               # (m,), pair (i, j) at i * nh + j
+    ci, hj = np.repeat(np.arange(nc), nh), np.tile(np.arange(nh), nc)
+
+    def lerp(X, i, w):
+        w = w.reshape(w.shape + (1,) * (X.ndim - 2))
+        return (1.0 - w) * X[i, 0] + w * X[i, 1]
+
+    M, v_M, a_M, drift, J = (lerp(X, ci, s) for X in (P, V, A, Dr, Jm))
+    H = lerp(human_segments, hj, t)
+    v_H = lerp(human_velocity, hj, t)
+    dp, dv = M - H, v_M - v_H
+    delta = np.concatenate([dp, dv, a_M], axis=1)
+    t2, t3 = 0.5 * tau * tau, tau * tau * tau / 6.0
+    Delta = np.concatenate([dp + tau * (v_M - v_H) + t2 * a_M + t3 * drift,
+                            dv + tau * a_M + t2 * drift, a_M + tau * drift], axis=1)
+    BJ = np.concatenate([t3 * J, t2 * J, tau * J], axis=1)   # (m, 9, n): B^C J
+    radius = np.array([robot.capsules[c].radius for c in caps.tolist()])[ci] + np.asarray(human_radii)[hj]
+    return PersonPairs(caps[ci], hj, M, H, radius, v_H, delta, Delta, BJ)
+
+
+def batch_derivatives(delta: np.ndarray, radius_sum: np.ndarray):
+    """`distance_derivatives` of m relative states (m, 9): (rho, d, d-dot, d-ddot), each (m,)."""
+    dp, dv, da = delta[:, 0:3], delta[:, 3:6], delta[:, 6:9]
+    rho = np.maximum(np.sqrt(np.vecdot(dp, dp)), RHO_MIN)
+    d_dot = np.vecdot(dp, dv) / rho
+    d_ddot = (np.vecdot(dv, dv) + np.vecdot(dp, da) - d_dot * d_dot) / rho
+    return rho, rho - radius_sum, d_dot, d_ddot
+
+
+def batch_index_bound(phi, d, d_dot, delta, v_H, radius_sum, p: IndexParams, tau: float) -> np.ndarray:
+    """`JSSAFilter.bound` (the switching rule of `index_bound`) for m pairs at once."""
+    ref = phi
+    if p.credit == "robot":  # phi after one tick of the person's motion, the arm held (index_after_human_step)
+        moved = delta.copy()
+        moved[:, 0:3] -= tau * v_H
+        _, dh, dh_dot, dh_ddot = batch_derivatives(moved, radius_sum)
+        ref = np.minimum(phi, p.d_min * p.d_min - dh * dh - p.lambda1 * dh_dot - p.lambda2 * dh_ddot)
+    fall = np.maximum(p.eta * tau, p.kappa * tau * phi)
+    if p.rate == "closing":  # fall by tau phi / t_close, t_close = (d - d_min) / -d-dot while d falls
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_close = np.where(d <= p.d_min, 0.0, np.where(d_dot >= 0.0, np.inf, (d - p.d_min) / -d_dot))
+            fall = np.maximum(fall, np.where(t_close <= tau, phi, phi * tau / t_close))
+    return np.where(phi <= 0.0, 0.0, np.maximum(0.0, ref - fall))
+
+
+def jssa_rows(pp: PersonPairs, phi: np.ndarray, d: np.ndarray, d_dot: np.ndarray, p: IndexParams,
+              tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """The rows L u >= S of (13) with the switching bound for m pairs at once: `index_times_distance`
+    and `linearized_constraint` vectorised (the same formulas, term by term)."""
+    b = batch_index_bound(phi, d, d_dot, pp.delta, pp.v_H, pp.radius_sum, p, tau)
+    D = pp.Delta
+    dp, dv, da = D[:, 0:3], D[:, 3:6], D[:, 6:9]
+    l1, l2 = p.lambda1, p.lambda2
+    rho = np.maximum(np.sqrt(np.vecdot(dp, dp)), RHO_MIN)
+    dd = rho - pp.radius_sum
+    w = np.vecdot(dp, dv)
+    w_rho2 = w / (rho * rho)
+    margin = p.d_min * p.d_min - dd * dd
+    value = margin * rho - l1 * w - l2 * (np.vecdot(dv, dv) + np.vecdot(dp, da) - w * w_rho2)
+    dw = (2.0 * l2 * w_rho2 - l1)[:, None]
+    cp = ((margin - 2.0 * dd * rho - 2.0 * l2 * w * w_rho2 / rho) / rho)[:, None]
+    grad = np.concatenate([cp * dp + dw * dv - l2 * da, dw * dp - 2.0 * l2 * dv, -l2 * dp], axis=1)
+    value = value - b * rho
+    grad[:, 0:3] -= (b / rho)[:, None] * dp
+    return -np.einsum("mi,min->mn", grad, pp.BJ), value

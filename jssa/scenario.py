@@ -226,12 +226,17 @@ def parse_scenario(data: dict, source: str = "<scenario>", joint_range=None) -> 
         r.fail(f"{tables[0][0]}.right_hand", "task 'handover' needs the right hand's path")
     safety = r.table(data.get("safety", {}), "safety",
                      {"algorithm", "lambda1", "lambda2", "d_min", "eta", "kappa", "credit", "rate", "constraints",
-                      "host_delay"})
+                      "host_delay", "paper", "human_velocity_clip"})
+    if "paper" in safety and not isinstance(safety["paper"], bool):
+        r.fail("safety.paper", f"must be true or false, got {safety['paper']!r}")
+    if "human_velocity_clip" in safety:
+        r.number(safety["human_velocity_clip"], "safety.human_velocity_clip", positive=True)
     choices = {"algorithm": ALGORITHMS, "credit": BOUND_CREDITS, "rate": BOUND_RATES, "constraints": CONSTRAINTS}
     for key, allowed in choices.items():
         if key in safety and safety[key] not in allowed:
             r.fail(f"safety.{key}", f"unknown {key} {safety[key]!r} (expected one of: {', '.join(allowed)})")
-    sc.safety = {k: (v if k in choices else r.number(v, f"safety.{k}", low=0.0)) for k, v in safety.items()}
+    sc.safety = {k: (v if k in choices or k == "paper" else r.number(v, f"safety.{k}", low=0.0))
+                 for k, v in safety.items()}
     if "lambda1" in sc.safety or "lambda2" in sc.safety:
         try:
             check_lambdas(sc.safety.get("lambda1", 3.0), sc.safety.get("lambda2", 1.0))
@@ -300,7 +305,8 @@ def dump_scenario(sc: Scenario) -> str:
     if sc.safety:
         lines += ["", "[safety]"]
         for k, v in sc.safety.items():
-            lines.append(f'{k} = "{v}"' if isinstance(v, str) else f"{k} = {_fmt(v)}")
+            lines.append(f'{k} = "{v}"' if isinstance(v, str) else f"{k} = {str(v).lower()}" if isinstance(v, bool)
+                         else f"{k} = {_fmt(v)}")
     for ob in sc.obstacles:
         lines += ["", "[[obstacles]]", f'type = "{ob.kind}"']
         if ob.kind == "box":

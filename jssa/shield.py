@@ -121,11 +121,19 @@ class BrakingShield:
         self.brakes += 1
         return brake, True
 
-    def plan_clearance(self, x0: np.ndarray, jerks: np.ndarray, human_segments: np.ndarray, every: int = 8) -> float:
+    def plan_clearance(self, x0: np.ndarray, jerks: np.ndarray, human_segments: np.ndarray, every: int = 8,
+                       goal_row: int | None = None) -> float:
         """The smallest robot x person distance (m) along a plan of jerks from state x0 (3 x n),
-        every `every` ticks and at its end, with the people as they stand."""
+        every `every` ticks and at its end, with the people as they stand; `goal_row`: a human
+        capsule the plan is meant to approach (the receiving hand), left out."""
         if len(jerks) == 0:
             return math.inf
         states = rollout(x0, jerks, self.tau)
         idx = np.unique(np.r_[np.arange(0, len(jerks), every), len(jerks) - 1])
-        return self.clearance(states[idx, 0], idx * self.tau, human_segments, None)
+        rows = np.arange(len(human_segments)) != (-1 if goal_row is None else goal_row)
+        radii = self.human_radii
+        try:
+            self.human_radii = radii[rows]
+            return self.clearance(states[idx, 0], idx * self.tau, human_segments[rows], None)
+        finally:
+            self.human_radii = radii

@@ -30,6 +30,7 @@ class RunLog:
         self.violation = np.zeros(ticks, np.int8)      # 0, HUMAN_CAUSED (1), ROBOT_CAUSED (2)
         self.rel_velocity, self.rel_acceleration = z(), z()
         self.active = np.zeros(ticks, bool)
+        self.braked = np.zeros(ticks, bool)
         self.infeasible = np.zeros(ticks, bool)
         self.internal_replan = np.zeros(ticks, bool)
         self.host_replan = np.zeros(ticks, bool)
@@ -50,6 +51,7 @@ class RunLog:
         self.rel_velocity[i], self.rel_acceleration[i] = tick.rel_velocity, tick.rel_acceleration
         self.active[i], self.infeasible[i] = tick.active, tick.infeasible
         self.d_person[i], self.violation[i] = tick.d_person, tick.violation
+        self.braked[i] = tick.braked
         self.internal_replan[i], self.host_replan[i] = tick.internal_replan, tick.host_replan
         p = tick.pair
         self.robot_link[i], self.agent_id[i] = p.robot_link, p.agent_id
@@ -73,39 +75,48 @@ class RunResult:
 
 
 def controller_for(scenario: Scenario, robot: RobotModel, algorithm: str, params: IndexParams,
-                   tau: float = TAU, host_delay: float = 0.1, constraints: str = "single") -> Controller:
+                   tau: float = TAU, host_delay: float = 0.1, constraints: str = "single", paper: bool = False,
+                   human_velocity_clip: float | None = None) -> Controller:
     start = None if scenario.start_deg is None else np.radians(scenario.start_deg)
     waypoints = [np.radians(w) for w in scenario.waypoints_deg]
     config = ControllerConfig(algorithm=algorithm, params=params, tau=tau, host_delay=host_delay,
-                              constraints=constraints)
+                              constraints=constraints, paper=paper, human_velocity_clip=human_velocity_clip)
     return Controller(robot, scenario.task, config, scenario.obstacles, start=start,
                       waypoints=waypoints, segment_time=scenario.segment_time, people=scenario.people)
 
 
 def run_scenario(scenario: Scenario, algorithm: str = "jssa", params: IndexParams | None = None,
                  record: Path | str | None = None, robot: RobotModel | None = None,
-                 tau: float = TAU, host_delay: float | None = None, constraints: str | None = None) -> RunResult:
+                 tau: float = TAU, host_delay: float | None = None, constraints: str | None = None,
+                 paper: bool | None = None, human_velocity_clip: float | None = None) -> RunResult:
     """Run a scenario headless. Parameters not given (None) come from the scenario's [safety]
-    table, then from the defaults (`constraints`: single, the paper's critical pair)."""
+    table, then from the defaults (`paper`: False, the default guard; `constraints`, which only
+    the paper's filter reads: single, the critical pair; `human_velocity_clip`: none)."""
     robot = robot or RobotModel()
     s = scenario.safety
     if params is None:
         params = scenario.index_params()
     host_delay = s.get("host_delay", 0.1) if host_delay is None else host_delay
     constraints = constraints or s.get("constraints", "single")
-    ctrl = controller_for(scenario, robot, algorithm, params, tau, host_delay, constraints)
+    paper = s.get("paper", False) if paper is None else paper
+    if human_velocity_clip is None:
+        human_velocity_clip = s.get("human_velocity_clip")
+    ctrl = controller_for(scenario, robot, algorithm, params, tau, host_delay, constraints, paper, human_velocity_clip)
     ticks = int(round(scenario.duration / tau))
     log = RunLog(ticks, robot.nq, scene=record is not None, people=scenario.people)
     poses = scenario.pose_track(np.arange(ticks) * tau)
     if record is not None:
         log.robot_segments = np.zeros((ticks, len(robot.capsules), 2, 3))
     goal = ctrl.start.copy()
+    handover_time = None
     wall0 = time.perf_counter()
     for i in range(ticks):
         tick = ctrl.step(poses[i])
         log.store(i, tick)
         if ctrl.buffer.plan.goals:
             goal = ctrl.buffer.plan.goals[-1]
+        if handover_time is None and ctrl.task.done:
+            handover_time = tick.t
         if record is not None:
             log.robot_segments[i] = robot.capsule_segments()
     wall = time.perf_counter() - wall0
@@ -113,6 +124,11 @@ def run_scenario(scenario: Scenario, algorithm: str = "jssa", params: IndexParam
     metrics["task_progress"] = ctrl.task.progress
     if scenario.task == "waypoints":  # a loop has no final goal: the error says nothing there
         metrics["final_joint_error_deg"] = None
+    metrics["waypoints_reached"] = int(ctrl.task.progress) if scenario.task == "waypoints" else 0
+    metrics["handover_delivered"] = (handover_time is not None) if scenario.task == "handover" else None
+    metrics["handover_time_s"] = None if handover_time is None else float(handover_time)
+    metrics["shield_brake_ticks"] = int(np.sum(log.braked))
+    metrics["plans_held"] = ctrl.plans_held
     if scenario.task == "handover":
         metrics["tool_goal_error_m"] = float(ctrl.task.tool_error)
     metrics["realtime_factor"] = float(scenario.duration / wall) if wall > 0 else None

@@ -21,6 +21,7 @@ class Task:
     name = "task"
     done = False
     follows_hand = False  # whether wants_replan needs to be asked every tick
+    pace = 1.0            # >= 1: plans take this many times their time (the guard slows a host it had to correct)
 
     def __init__(self, robot: RobotModel, planner: JerkPlanner):
         self.robot = robot
@@ -64,7 +65,7 @@ class HomeTask(Task):
     def plan(self, x, hand):
         if np.max(np.abs(x[0] - self.home)) < self.tol and at_rest(x):
             return None
-        return self.planner.plan(x, [self.home])
+        return self.planner.plan(x, [self.home], pace=self.pace)
 
 
 class WaypointTask(Task):
@@ -82,7 +83,7 @@ class WaypointTask(Task):
         self.reached = 0
 
     def plan(self, x, hand):
-        return self.planner.plan(x, [self.waypoints[self.index]], self.segment_time)
+        return self.planner.plan(x, [self.waypoints[self.index]], self.segment_time, pace=self.pace)
 
     def finished_plan(self, plan):
         self.reached += 1
@@ -94,18 +95,22 @@ class WaypointTask(Task):
 
 
 class HandoverTask(Task):
-    """Deliver the tool to the human's right hand: goal = hand + `standoff` (m), reached by
-    position IK; planned again when the hand moves more than `replan_distance` (m) from where it
-    was at the last plan; done when the tool is within `done_tolerance` of the goal while the hand
-    is still (speed below `still_speed`, m/s)."""
+    """Deliver the tool to the human's right hand: the goal is the hand moved `beside` (m)
+    horizontally toward the robot's base axis and `above` (m) up (the tool offered on the robot's
+    side of the hand, clear of the person's body), or hand + `standoff` (m, world) when given;
+    reached by position IK; planned again when the hand moves more than `replan_distance` (m) from
+    where it was at the last plan; done when the tool is within `done_tolerance` of the goal while
+    the hand is still (speed below `still_speed`, m/s)."""
 
     name = "handover"
     follows_hand = True
 
-    def __init__(self, robot, planner, standoff=(0.0, 0.0, 0.3), replan_distance: float = 0.04,
-                 done_tolerance: float = 0.02, still_speed: float = 0.05, segment_time: float = 2.0):
+    def __init__(self, robot, planner, standoff=None, beside: float = 0.15, above: float = 0.15,
+                 replan_distance: float = 0.04, done_tolerance: float = 0.02, still_speed: float = 0.05,
+                 segment_time: float = 2.0):
         super().__init__(robot, planner)
-        self.standoff = np.asarray(standoff, dtype=float)
+        self.standoff = None if standoff is None else np.asarray(standoff, dtype=float)
+        self.beside, self.above = beside, above
         self.replan_distance = replan_distance
         self.done_tolerance = done_tolerance
         self.still_speed = still_speed
@@ -119,11 +124,18 @@ class HandoverTask(Task):
         if hand is None:
             return None
         self.planned_hand = np.array(hand, dtype=float)
-        self.goal = self.planned_hand + self.standoff
+        self.goal = self.planned_hand + self.offset(self.planned_hand)
         q_goal, self.ik_residual = self.robot.inverse_kinematics_position(self.goal, x[0])
         if np.max(np.abs(q_goal - x[0])) < 1e-4 and at_rest(x):
             return None
-        return self.planner.plan(x, [q_goal], self.segment_time)
+        return self.planner.plan(x, [q_goal], self.segment_time, pace=self.pace)
+
+    def offset(self, hand: np.ndarray) -> np.ndarray:
+        """Where the tool goes relative to the hand (m, world)."""
+        if self.standoff is not None:
+            return self.standoff
+        toward = -hand[:2] / max(math.hypot(hand[0], hand[1]), 1e-9)   # horizontally, toward the base axis
+        return np.array([self.beside * toward[0], self.beside * toward[1], self.above])
 
     def wants_replan(self, x, hand, hand_speed):
         if hand is None:
@@ -142,11 +154,17 @@ class HandoverTask(Task):
         return 1.0 if self.done else 0.0
 
 
-def make_task(name: str, robot: RobotModel, planner: JerkPlanner, waypoints=None, segment_time: float = 1.0) -> Task:
+PAPER_HANDOVER_STANDOFF = (0.0, 0.0, 0.3)
+"""m: the handover goal of `--paper`, 0.3 m above the hand (the project's earlier choice, kept
+so that the paper's runs stay as they were)."""
+
+
+def make_task(name: str, robot: RobotModel, planner: JerkPlanner, waypoints=None, segment_time: float = 1.0,
+              paper: bool = False) -> Task:
     if name == "home":
         return HomeTask(robot, planner)
     if name == "waypoints":
         return WaypointTask(robot, planner, waypoints or [], segment_time)
     if name == "handover":
-        return HandoverTask(robot, planner)
+        return HandoverTask(robot, planner, PAPER_HANDOVER_STANDOFF if paper else None)
     raise ValueError(f"unknown task {name!r}: choose home, waypoints or handover")
