@@ -219,7 +219,9 @@ def demo(tmp_path_factory):
 
 
 async def client(demo: Demo) -> DemoClient:
-    return await DemoClient(demo.url).connect(timeout=20)
+    c = await DemoClient(demo.url).connect(timeout=20)
+    await c.wait_for(lambda: c.widget("show robot capsules"), 10)  # the whole panel: its last widget came
+    return c
 
 
 async def reset(c: DemoClient) -> None:
