@@ -10,10 +10,11 @@ Deadlines are k * tau from the start (no drift). When the thread wakes more than
 
 An exception inside a tick brings the arm to a jerk-bounded stop (`Controller.stop`, then a task
 that never plans) and keeps the loop alive; the error is kept for the GUI and passed to the sink.
-`reset` clears it. Commands from the GUI (`submit`) run on this thread between two ticks, so the
-controller is only ever touched by this thread. `swap_at_rest` changes the controller while the
-arm moves (another number of people): the running one brings the arm to a bounded-jerk stop, still
-filtering, and the new one takes over from rest at that posture with the same task.
+`reset` clears it, and the safety counts every TickRecord carries (`SafetyCounts`). Commands from
+the GUI (`submit`) run on this thread between two ticks, so the controller is only ever touched by
+this thread. `swap_at_rest` changes the controller while the arm moves (another number of
+people): the running one brings the arm to a bounded-jerk stop, still filtering, and the new one
+takes over from rest at that posture with the same task.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from typing import Callable
 
 import numpy as np
 
-from jssa.controller import Controller, Tick
+from jssa.controller import HUMAN_CAUSED, ROBOT_CAUSED, Controller, Tick
 from jssa.dynamics import TAU
 from jssa.human import HumanPose
 from jssa.safety import IndexParams
@@ -52,6 +53,26 @@ SWAP_LIMIT_TICKS = 375
 """`swap_at_rest` gives up when the arm is not at rest after this many ticks (3 s)."""
 
 
+@dataclass(frozen=True)
+class SafetyCounts:
+    """What the safety filter let happen since the session's start or its last reset: the closest
+    any robot x person pair came (m, the minimum of tick.d_person), the ticks below d_min by who
+    moved into whom (tick.violation), and the idle -> active switches of the filter."""
+
+    min_distance: float = math.inf
+    robot_caused: int = 0
+    human_caused: int = 0
+    switches: int = 0
+    active: bool = False  # whether the last tick's filter changed the command
+
+    def after(self, tick: Tick) -> "SafetyCounts":
+        """The counts with one more tick."""
+        return SafetyCounts(min(self.min_distance, tick.d_person),
+                            self.robot_caused + int(tick.violation == ROBOT_CAUSED),
+                            self.human_caused + int(tick.violation == HUMAN_CAUSED),
+                            self.switches + int(tick.active and not self.active), bool(tick.active))
+
+
 @dataclass
 class TickRecord:
     """One tick as the other threads see it. `seq` counts ticks over the whole session (the
@@ -70,7 +91,7 @@ class TickRecord:
     params: IndexParams
     world: int
     task: str
-    triggers: int
+    counts: SafetyCounts
     infeasible: int
     planner_error: str | None = None  # the controller's last planning problem (it keeps going)
     poses: list[HumanPose] = field(default_factory=list)  # every person's, person 1 first
@@ -131,6 +152,7 @@ class ControlLoop:
         self.error: str | None = None
         self.paused = False
         self.sim_k = 0  # ticks stepped over the session: the clock of scenario playback
+        self.counts = SafetyCounts()
         self._pending: _PendingSwap | None = None
         self._consecutive_faults = 0
         self._frozen = False
@@ -179,10 +201,11 @@ class ControlLoop:
         self.paused = paused
 
     def reset(self, give: Callable[[Controller, str], None] | None = None) -> None:
-        """Arm at rest at the start posture, fault cleared, the task given again."""
+        """Arm at rest at the start posture, fault and safety counts cleared, the task given again."""
         self.controller.reset()
         if give is not None:
             give(self.controller, self.task)
+        self.counts = SafetyCounts()
         self.error = None
         self._frozen = False
         self._consecutive_faults = 0
@@ -347,8 +370,9 @@ class ControlLoop:
         step = time.perf_counter() - t_start
         i = self.seq % WINDOW
         self._period[i], self._lateness[i], self._step[i] = period, lateness, step
+        self.counts = self.counts.after(tick)
         rec = TickRecord(self.seq, tick, poses[0], t_start, period, lateness, step, self.overruns, self.missed,
-                         c.config.algorithm, c.config.params, self.world, self.task, c.triggers, c.infeasible_count,
+                         c.config.algorithm, c.config.params, self.world, self.task, self.counts, c.infeasible_count,
                          getattr(c, "last_error", None), poses)
         self.seq += 1
         self.latest = rec

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 from jssa.geometry import OBSTACLE_ID_OFFSET, PERSON_STRIDE
 from jssa.human import HUMAN_CAPSULE_NAMES
 
-from .control import fmt_ms
+from .control import SafetyCounts, fmt_ms
 from .inputs import MAX_PEOPLE
 from .world import ALGORITHMS, GUARD_BY_LABEL, GUARD_LABEL, TASK_LABEL, shipped_scenarios
 
@@ -222,19 +222,33 @@ def _hand_text(pose) -> str:
     return "-" if pose.right_hand is None else "x {:.3f}, y {:.3f}, z {:.3f} m".format(*(float(v) for v in pose.right_hand))
 
 
+ALARM_STYLE = "color:#e03131;font-weight:bold"
+"""How the status panel shows a robot-caused tick below d_min (red, bold)."""
+
+
+def _violations_text(n: SafetyCounts) -> str:
+    """The ticks below d_min by cause; red and bold once the robot caused one."""
+    robot = f"{n.robot_caused} robot-caused"
+    if n.robot_caused:
+        robot = f'<span style="{ALARM_STYLE}">{robot}</span>'
+    return f"{robot}, {n.human_caused} human-caused ticks"
+
+
 def status_markdown(app: "DemoApp") -> str:
     """The status panel as a markdown table (the headless tests read it too)."""
+    st = app.loop.stats()  # (first: when it says paused, the tick read next is the last one)
     rec = app.loop.latest
-    st = app.loop.stats()
     people = list(app.people)
     rows = []
     if rec is not None:
-        t = rec.tick
+        t, n = rec.tick, rec.counts
         rows += [
             ("distance", f"{t.d:.3f} m"),
             ("phi", f"{t.phi:.4f}"),
             ("safe control", "**ACTIVE**" if t.active else "idle"),
-            ("triggers", f"{rec.triggers}"),
+            ("min distance", f"{_num(n.min_distance)} m"),
+            ("below d_min", _violations_text(n)),
+            ("active switches", f"{n.switches}"),
             ("infeasible ticks", f"{rec.infeasible}"),
             ("critical pair", f"robot link {t.pair.robot_link} - {agent_name(t.pair.agent_id)}"),
         ]

@@ -9,7 +9,9 @@ of the recorded span is written beside it as `recordings/<same name>.toml`, a sc
 `jssa run` replays headless.
 
 Entities and blueprint are the library's (`jssa.recording`), plus `/plots/loop/...` (ms): the
-control loop's period, lateness, step time and overrun count.
+control loop's period, lateness, step time and overrun count, and `/plots/person/...`: the closest
+robot x person distance of every tick (m, whatever pair the filter guards) and who moved into
+whom below d_min (0 nobody, 1 the person, 2 the robot; jssa.controller's violation codes).
 """
 
 from __future__ import annotations
@@ -119,6 +121,8 @@ def tick_values(r: TickRecord) -> dict[str, float]:
         "/plots/loop/lateness_ms": r.lateness * 1e3,
         "/plots/loop/step_ms": r.step * 1e3,
         "/plots/loop/overruns": float(r.overruns),
+        "/plots/person/distance": r.tick.d_person,
+        "/plots/person/violation": float(r.tick.violation),
     }
 
 
@@ -154,6 +158,9 @@ class RerunStream:
         self.rec.log("/plots/loop/lateness_ms", rr.SeriesLines(names="lateness (ms)"), static=True)
         self.rec.log("/plots/loop/step_ms", rr.SeriesLines(names="step time (ms)"), static=True)
         self.rec.log("/plots/loop/overruns", rr.SeriesLines(names="overruns"), static=True)
+        self.rec.log("/plots/person/distance", rr.SeriesLines(names="closest person (m)"), static=True)
+        self.rec.log("/plots/person/violation", rr.SeriesLines(names="below d_min: 1 human-, 2 robot-caused"),
+                     static=True)
 
     def log(self, r: TickRecord) -> None:
         k = r.seq - self.seq0

@@ -298,6 +298,96 @@ def test_drag_toward_robot_arm_keeps_distance_recorded_and_replayable(demo, tmp_
     assert sc.human_pose(sc.duration).x == pytest.approx(0.70)
 
 
+# ---- who moved into whom --------------------------------------------------------------------
+WALK_STOP = 0.50
+"""Where the person walking at the arm stops (x, m, facing it): the arm at home would be 0.17 m
+inside them, its base 0.19 m away from them."""
+
+
+def safety_counts(st: dict[str, str]) -> tuple[float, int, int, int]:
+    """(minimum distance m, robot-caused ticks, human-caused ticks below d_min, active switches) as
+    the status panel `st` shows them."""
+    below = st["below d_min"]
+    return (float(st["min distance"].split()[0]), int(re.search(r"(\d+) robot-caused", below).group(1)),
+            int(re.search(r"(\d+) human-caused", below).group(1)), int(st["active switches"]))
+
+
+def test_person_walking_into_the_arm_is_not_hit_by_it(tmp_path):
+    """A person walks straight at the tool of the arm (at home) at 1.0 m/s, stops where the arm
+    at home would be inside them and stands there 4 s. The arm keeps away and never moves into
+    them (no tick below d_min is the robot's doing: after the filter lets go, the arm must not drive
+    back home into them), and the status panel's minimum distance and counts of ticks below d_min
+    are those of the loop's ticks (the recording's /plots/person series). (A server of its own: the
+    empty cell, whatever the other tests played.)"""
+    from app.gui import ALARM_STYLE
+
+    assert static_distance(HumanPose(WALK_STOP, 0.0, math.pi)) < 0  # they stand in the arm's way
+    demo = Demo(tmp_path, "--no-rerun").start()
+
+    async def session():
+        c = await client(demo)
+        assert "task home" in c.status()["applied"]
+        await c.click("Start recording")
+        await c.wait_for(lambda: c.markdown_containing("recording to"), 5)
+        xs = np.arange(2.0, WALK_STOP, -1.0 / 30)[1:]  # 1.0 m/s in a drag's 30 messages a second
+        await c.drag("/gizmo/body", [(x, 0.0, 0.0) for x in [*xs, WALK_STOP]], wxyz=FACING_ROBOT)
+        await c.wait_for(lambda: c.human_xy()[0] == WALK_STOP, 5)
+        arrived = c.number("ticks")
+        await c.wait_for(lambda: c.number("ticks") > arrived + 4.0 / TAU, 30)
+        await c.click("Pause")  # the counts and the recording end at the same tick
+        shown = await c.wait_for(lambda: c.status()["loop"] == "paused" and c.status(), 5)
+        await c.click("Stop recording")
+        saved = (await c.wait_for(lambda: c.markdown_containing("saved"), 10))[0]
+        await c.close()
+        return shown, saved
+
+    try:
+        shown, saved = run(session())
+    finally:
+        demo.stop()
+    min_shown, robot_shown, human_shown, switches = safety_counts(shown)
+    rrd = Path(re.search(r"saved `([^`]+\.rrd)`", saved).group(1))
+    s = read_scalars(rrd)
+    ticks, d = s["/plots/person/distance"]
+    violation = s["/plots/person/violation"][1]
+    assert np.all(np.diff(ticks) == 1)
+    robot_caused, human_caused = np.flatnonzero(violation == 2), np.flatnonzero(violation == 1)
+    print(f"walk into the arm: minimum distance {d.min():.3f} m, {robot_caused.size} robot-caused and "
+          f"{human_caused.size} human-caused ticks below d_min, {switches} switches, {len(ticks)} ticks")
+    # (the ticks before the recording: the person 2 m away, none below d_min)
+    assert d.min() < 0.5 and switches > 0  # the person came close, the filter acted
+    assert min_shown == pytest.approx(d.min(), abs=6e-4)
+    assert (robot_shown, human_shown) == (robot_caused.size, human_caused.size)
+    assert (ALARM_STYLE in shown["below d_min"]) == (robot_caused.size > 0)
+    assert robot_caused.size == 0, (
+        f"the arm moved into the person on {robot_caused.size} ticks, first at {ticks[robot_caused[0]] * TAU:.2f} s "
+        f"of the recording (d = {d[robot_caused[0]]:.3f} m); minimum {d[robot_caused].min():.3f} m")
+
+
+def test_reset_clears_the_safety_counts(demo):
+    """Walk into the arm's base: the panel counts the ticks below d_min, the switches of the filter
+    and the minimum distance; Reset clears them."""
+
+    async def session():
+        c = await client(demo)
+        await reset(c)
+        x0, y0, _ = c.human_xy()
+        await c.drag("/gizmo/body", [(x0 + (0.3 - x0) * t, y0 * (1 - t), 0.0) for t in np.linspace(0, 1, 40)[1:]],
+                     wxyz=FACING_ROBOT)
+        before = await c.wait_for(lambda: (n := safety_counts(c.status()))[2] > 0 and n[3] > 0 and n, 10)
+        await reset(c)
+        t = c.number("ticks")
+        await c.wait_for(lambda: c.number("ticks") > t + 125, 10)  # (ticks after the reset)
+        after = safety_counts(c.status())
+        await c.close()
+        return before, after
+
+    before, (min_after, robot, human, switches) = run(session())
+    assert before[0] < D_MIN
+    assert (robot, human, switches) == (0, 0, 0)
+    assert min_after > 0.5  # the person 2 m away
+
+
 # ---- the safety parameters from the GUI -----------------------------------------------------
 def test_gui_parameters_applied_or_refused_with_reason(demo):
     async def session():
