@@ -2,7 +2,7 @@
 
     jssa-demo [--host 127.0.0.1] [--port 8080] [--rerun-port 9090] [--rerun-grpc-port 9876]
               [--no-rerun] [--scenario FILE] [--record] [--recordings DIR] [--algo jssa|ssa|ssm|cbf|none]
-              [--robot PATH.urdf [--capsules FILE] [--limits FILE]]
+              [--constraints single|all] [--paper] [--robot PATH.urdf [--capsules FILE] [--limits FILE]]
 
 Open the printed address, drag the human toward the robot and watch the arm keep its distance;
 the rerun web viewer plots the distance, velocity, critical links and activity live. `--robot`
@@ -49,6 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--constraints", choices=CONSTRAINTS, default=None,
                    help="jssa guards the critical pair only (the paper; the default unless the scenario's "
                         "[safety] says constraints = \"all\") or every pair within 0.5 m")
+    p.add_argument("--paper", action="store_true",
+                   help="the paper's filter exactly: the single critical pair, its rules (not with --constraints all)")
     p.add_argument("--robot", metavar="PATH.urdf", default=None,
                    help="another serial arm (default: the FANUC), as in `jssa run --robot`")
     p.add_argument("--capsules", metavar="FILE", default=None,
@@ -129,6 +131,8 @@ def main(argv: list[str] | None = None) -> int:
             _port(value, name)
         if not args.no_rerun and len({args.port, args.rerun_port, args.rerun_grpc_port}) < 3:
             raise ValueError("--port, --rerun-port and --rerun-grpc-port must be three different ports")
+        if args.paper and args.constraints == "all":
+            raise ValueError("--paper guards the single critical pair: it does not go with --constraints all")
         check_robot(args)
     except ValueError as e:
         print(f"jssa-demo: error: {e}", file=sys.stderr)
@@ -142,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
                         rerun_grpc_port=args.rerun_grpc_port, rerun=not args.no_rerun, scenario=args.scenario,
                         record=args.record, recordings_dir=Path(args.recordings), algorithm=args.algo,
                         robot=args.robot, capsules=args.capsules, limits=args.limits,
-                        constraints=args.constraints)
+                        constraints=args.constraints, paper=args.paper)
     stop = threading.Event()
 
     def on_signal(signum, frame):  # noqa: ARG001

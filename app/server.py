@@ -61,6 +61,7 @@ class DemoConfig:
     limits: str | None = None         # its acceleration and jerk limits (TOML, deg)
     constraints: str | None = None    # jssa: single (the critical pair, the paper) | all (every pair nearby);
                                       # None: the scenario's [safety] constraints, else single
+    paper: bool = False               # the paper's filter exactly (the critical pair, whatever a scenario says)
 
 
 def is_loopback(host: str) -> bool:
@@ -99,7 +100,8 @@ class DemoApp:
         self.algorithm = algo_override or cfg.algorithm
         self.params = params
         # what jssa guards (checked by argparse, the scenario's parser and the controller)
-        self.constraints = cfg.constraints or scenario.safety.get("constraints", "single")
+        self.paper = cfg.paper
+        self.constraints = self._guard(cfg.constraints or scenario.safety.get("constraints", "single"))
         self.pick_place = None if self.robot_spec.custom else PickPlace.load()
         self.task_labels = tuple(k for k, v in TASKS.items() if v != "waypoints" or self.pick_place is not None)
         self.robot_label = (FANUC_LABEL if not self.robot_spec.custom else
@@ -168,7 +170,11 @@ class DemoApp:
     def _build(self, scenario: Scenario, algorithm: str, params: IndexParams, constraints: str | None = None) -> Controller:
         """A controller for the scenario's cell and people, on its own model of the demo's arm."""
         return build_controller(scenario, algorithm, params, robot=self.robot_spec.load(),
-                                constraints=constraints or self.constraints)
+                                constraints=constraints or self.constraints, paper=self.paper)
+
+    def _guard(self, constraints: str) -> str:
+        """What jssa guards: `constraints`, but always the critical pair with --paper."""
+        return "single" if self.paper else constraints
 
     def _rerun_robot(self) -> RobotModel:
         """The arm for the rerun publisher. jssa.recording.log_static_scene styles the series of
@@ -283,6 +289,8 @@ class DemoApp:
             return False, f"refused: unknown algorithm {algorithm!r} (choose one of {', '.join(ALGORITHMS)})"
         if constraints not in CONSTRAINTS:
             return False, f"refused: unknown guard {constraints!r} (choose one of {', '.join(CONSTRAINTS)})"
+        if self._guard(constraints) != constraints:
+            return False, "refused: --paper guards the critical pair only"
         for name, v in (("lambda1", lambda1), ("lambda2", lambda2), ("d_min", d_min)):
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 return False, f"refused: {name} must be a number, got {v!r}"
@@ -382,7 +390,7 @@ class DemoApp:
         except (ScenarioError, InvalidParameter) as e:
             return False, f"refused: {e}"
         algorithm = algo_override or self.algorithm
-        constraints = sc.safety.get("constraints", self.constraints)
+        constraints = self._guard(sc.safety.get("constraints", self.constraints))
         controller = await asyncio.to_thread(self._build, sc, algorithm, params, constraints)
         world = self._world(sc, self.world.generation + 1)
         starts = sc.human_poses(0.0)

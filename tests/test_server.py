@@ -28,6 +28,7 @@ import pytest
 from app.inputs import (JUMP, NOT_FINITE, OFF_AREA, OFF_FLOOR, OUT_OF_REACH, TILTED, UNDER_FLOOR, HumanInput,
                         yaw_quaternion)
 from app.probe import DemoClient
+from app.world import PAPER_IN_LIBRARY
 from jssa.dynamics import TAU
 from jssa.geometry import DistanceModel
 from jssa.human import HumanPose, HumanShape, human_capsules, shoulder_world
@@ -432,6 +433,45 @@ def test_gui_parameters_applied_or_refused_with_reason(demo):
         await c.close()
 
     run(session())
+
+
+# ---- the paper's filter ---------------------------------------------------------------------
+def test_paper_flag_keeps_the_papers_filter_and_its_critical_pair(tmp_path):
+    """--paper: the status says so, and jssa guards the critical pair only (the GUI's choice of
+    every nearby pair is disabled and refused); with --constraints all it exits 2 before serving."""
+    demo = Demo(tmp_path, "--no-rerun", "--paper", "--constraints", "all")
+    r = subprocess.run(demo.cmd, cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and r.stderr.strip() == (
+        "jssa-demo: error: --paper guards the single critical pair: it does not go with --constraints all")
+
+    demo = Demo(tmp_path, "--no-rerun", "--paper").start()
+
+    async def session():
+        c = await client(demo)
+        assert c.status()["applied"].endswith(", paper")
+        assert c.widget("jssa guards")["props"]["disabled"]
+        await c.set_value("jssa guards", "every nearby pair")
+        await c.wait_for(lambda: c.markdown_containing("refused: --paper guards the critical pair only"), 5)
+        applied = c.status()["applied"]
+        await c.close()
+        return applied
+
+    try:
+        applied = run(session())
+    finally:
+        demo.stop()
+    assert applied.endswith("task home, paper")  # (not every nearby pair)
+
+
+@pytest.mark.skipif(not PAPER_IN_LIBRARY, reason="jssa.controller.ControllerConfig has no `paper` field yet")
+def test_paper_reaches_the_controller_config():
+    """build_controller, through which every controller of the demo is built, sets
+    ControllerConfig.paper."""
+    from app.world import build_controller, default_scenario
+    from jssa.safety import IndexParams
+
+    assert build_controller(default_scenario(), "jssa", IndexParams(), paper=True).config.paper
+    assert not build_controller(default_scenario(), "jssa", IndexParams()).config.paper
 
 
 # ---- bad client input -----------------------------------------------------------------------
