@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 from jssa.geometry import OBSTACLE_ID_OFFSET, PERSON_STRIDE
 from jssa.human import HUMAN_CAPSULE_NAMES
 
-from .control import fmt_ms
+from .control import SafetyCounts, fmt_ms
 from .inputs import MAX_PEOPLE
 from .world import ALGORITHMS, GUARD_BY_LABEL, GUARD_LABEL, TASK_LABEL, shipped_scenarios
 
@@ -51,7 +51,9 @@ class DemoGui:
                                           hint="coefficient of d-ddot; 1 + lambda1 s + lambda2 s^2 needs negative real roots")
             self.d_min = gui.add_number("d_min (m)", p.d_min, step=0.01, hint="safety margin (m)")
             self.guard = gui.add_dropdown("jssa guards", tuple(GUARD_LABEL.values()), initial_value=GUARD_LABEL[app.constraints],
-                                          hint="the paper's single critical pair, or a QP row for every pair within 0.5 m")
+                                          hint="the paper's single critical pair, or a QP row for every pair within 0.5 m"
+                                               + (" (--paper: the critical pair)" if app.paper else ""),
+                                          disabled=app.paper)
             self.safety_msg = gui.add_markdown("")
         with gui.add_folder("Task"):
             self.task = gui.add_dropdown("task", app.task_labels, initial_value=TASK_LABEL.get(app.task, "home"))
@@ -222,19 +224,33 @@ def _hand_text(pose) -> str:
     return "-" if pose.right_hand is None else "x {:.3f}, y {:.3f}, z {:.3f} m".format(*(float(v) for v in pose.right_hand))
 
 
+ALARM_STYLE = "color:#e03131;font-weight:bold"
+"""How the status panel shows a robot-caused tick below d_min (red, bold)."""
+
+
+def _violations_text(n: SafetyCounts) -> str:
+    """The ticks below d_min by cause; red and bold once the robot caused one."""
+    robot = f"{n.robot_caused} robot-caused"
+    if n.robot_caused:
+        robot = f'<span style="{ALARM_STYLE}">{robot}</span>'
+    return f"{robot}, {n.human_caused} human-caused ticks"
+
+
 def status_markdown(app: "DemoApp") -> str:
     """The status panel as a markdown table (the headless tests read it too)."""
+    st = app.loop.stats()  # (first: when it says paused, the tick read next is the last one)
     rec = app.loop.latest
-    st = app.loop.stats()
     people = list(app.people)
     rows = []
     if rec is not None:
-        t = rec.tick
+        t, n = rec.tick, rec.counts
         rows += [
             ("distance", f"{t.d:.3f} m"),
             ("phi", f"{t.phi:.4f}"),
             ("safe control", "**ACTIVE**" if t.active else "idle"),
-            ("triggers", f"{rec.triggers}"),
+            ("min distance", f"{_num(n.min_distance)} m"),
+            ("below d_min", _violations_text(n)),
+            ("active switches", f"{n.switches}"),
             ("infeasible ticks", f"{rec.infeasible}"),
             ("critical pair", f"robot link {t.pair.robot_link} - {agent_name(t.pair.agent_id)}"),
         ]
@@ -257,7 +273,8 @@ def status_markdown(app: "DemoApp") -> str:
         ("robot", app.robot_label),
         ("applied", f"{app.algorithm}, lambda1 {app.params.lambda1:g}, lambda2 {app.params.lambda2:g}, "
                     f"d_min {app.params.d_min:g}, task {TASK_LABEL.get(app.task, app.task)}"
-                    + (", every nearby pair" if app.constraints == "all" and app.algorithm == "jssa" else "")),
+                    + (", every nearby pair" if app.constraints == "all" and app.algorithm == "jssa" else "")
+                    + (", paper" if app.paper else "")),
         ("ticks", f"{st.ticks}"),
     ]
     if rec is not None and rec.planner_error:
