@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from jssa.controller import Controller, ControllerConfig
+from jssa.controller import Controller
+from jssa.simulation import controller_for
 from jssa.human import HumanPose
 from jssa.robot import RobotModel
 from jssa.safety import IndexParams
@@ -147,25 +148,14 @@ class World:
         return np.asarray(self.home_deg if sd is None else sd, dtype=float)
 
 
-PAPER_IN_LIBRARY = "paper" in {f.name for f in dataclasses.fields(ControllerConfig)}
-"""Whether the library's ControllerConfig has `paper` (the paper's filter exactly); until it does,
-its default filter is the paper's and --paper changes nothing."""
-
-
 def build_controller(scenario: Scenario, algorithm: str, params: IndexParams, robot: RobotModel | None = None,
                      constraints: str = "single", paper: bool = False) -> Controller:
-    """A controller for the scenario's cell and people, built as jssa.simulation.controller_for
-    builds it (`constraints`: jssa guards the critical pair only, or every nearby pair; `paper`:
-    the paper's filter exactly). Each controller gets its own RobotModel (its own pinocchio Data),
+    """A controller for the scenario's cell and people (`jssa.simulation.controller_for`;
+    `paper`: the paper's filter exactly, `constraints`: with it, the critical pair only or every
+    nearby pair). Each controller gets its own RobotModel (its own pinocchio Data),
     so a build in a GUI thread never touches the running controller's model."""
-    config = ControllerConfig(algorithm=algorithm, params=params, host_delay=scenario.safety.get("host_delay", 0.1),
-                              constraints=constraints)
-    if paper and PAPER_IN_LIBRARY:
-        config = dataclasses.replace(config, paper=True)
-    start = None if scenario.start_deg is None else np.radians(scenario.start_deg)
-    return Controller(robot or RobotModel(), scenario.task, config, scenario.obstacles, start=start,
-                      waypoints=[np.radians(w) for w in scenario.waypoints_deg], segment_time=scenario.segment_time,
-                      people=scenario.people)
+    return controller_for(scenario, robot or RobotModel(), algorithm, params,
+                          host_delay=scenario.safety.get("host_delay", 0.1), constraints=constraints, paper=paper)
 
 
 def give_task(controller: Controller, task: str, pick_place: PickPlace | None) -> None:

@@ -48,7 +48,8 @@ def _run(args) -> int:
                              kappa=args.kappa, credit=args.credit, rate=args.rate)
     from .simulation import run_scenario
 
-    result = run_scenario(sc, algo, params, record=args.record, constraints=args.constraints, robot=robot)
+    result = run_scenario(sc, algo, params, record=args.record, constraints=args.constraints, robot=robot,
+                          paper=args.paper or None, human_velocity_clip=args.human_velocity_clip)
     m = result.metrics
     print(f"{sc.name}: {algo} (lambda1 = {params.lambda1:g}, lambda2 = {params.lambda2:g}, "
           f"d_min = {params.d_min:g} m), {sc.duration:g} s simulated in {result.wall_time_s:.2f} s "
@@ -61,7 +62,7 @@ def _run(args) -> int:
     if args.json:
         out = Path(args.json)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps({"scenario": sc.name, "algorithm": algo,
+        out.write_text(json.dumps({"scenario": sc.name, "algorithm": algo, "paper": bool(args.paper),
                                    "lambda1": params.lambda1, "lambda2": params.lambda2, "d_min": params.d_min,
                                    "eta": params.eta, "kappa": params.kappa, "credit": params.credit,
                                    "rate": params.rate, **m}, indent=2) + "\n")
@@ -91,7 +92,8 @@ def _sweep(args) -> int:
     from .experiments import sweep, sweep_markdown
 
     load_scenario(args.scenario)  # fail early, with the file and key, on a bad scenario
-    cells = sweep(args.scenario, args.lambda1, args.lambda2, d_min=args.dmin, workers=args.workers)
+    cells = sweep(args.scenario, args.lambda1, args.lambda2, d_min=args.dmin, workers=args.workers,
+                  paper=args.paper or None, human_velocity_clip=args.human_velocity_clip)
     _emit(args, sweep_markdown(cells), cells, "cells")
     return 0
 
@@ -101,7 +103,8 @@ def _compare(args) -> int:
 
     load_scenario(args.scenario)
     params = IndexParams(d_min=args.dmin, lambda1=args.lambda1, lambda2=args.lambda2)
-    runs = compare(args.scenario, args.algos, params, workers=args.workers)
+    runs = compare(args.scenario, args.algos, params, workers=args.workers, paper=args.paper or None,
+                   human_velocity_clip=args.human_velocity_clip)
     _emit(args, compare_markdown(runs), runs, "runs")
     if args.png:
         try:
@@ -112,7 +115,7 @@ def _compare(args) -> int:
         name = Path(args.scenario).stem
         for algo in args.algos:
             p = IndexParams(d_min=args.dmin, lambda1=args.lambda1, lambda2=0.0 if algo == "ssa" else args.lambda2)
-            print(f"figure: {profile_figure(args.scenario, algo, p, Path(args.png) / f'{name}-{algo}.png')}")
+            print(f"figure: {profile_figure(args.scenario, algo, p, Path(args.png) / f'{name}-{algo}.png', args.paper or None)}")
     return 0
 
 
@@ -183,6 +186,25 @@ def _report(args) -> int:
     return 0
 
 
+def _speed(text: str) -> float:
+    """argparse type: a finite speed > 0 (m/s)."""
+    v = float(text)
+    if not (np.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a speed > 0 (m/s)")
+    return v
+
+
+def _add_mode(parser: argparse.ArgumentParser) -> None:
+    """--paper and --human-velocity-clip, the same in every command that runs the controller."""
+    parser.add_argument("--paper", action="store_true",
+                        help="the paper's filter exactly: the critical pair of every robot x agent pair, host plans "
+                             "held while it acts, replans on the first inactive tick, no braking shield "
+                             "(default: the guard: every meaningful pair, the shield)")
+    parser.add_argument("--human-velocity-clip", type=_speed, default=None, metavar="V",
+                        help="clip each axis of the people's estimated velocity to +-V m/s, as the original code did "
+                             "(0.1); default: the estimate as it is")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="jssa", description="Jerk-based safe set algorithm on a FANUC LR Mate 200iD/7L, headless.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -201,8 +223,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="while phi > 0, how fast it must fall: closing (by the time d would reach d_min, "
                           "default) or fixed (eta and kappa only)")
     run.add_argument("--constraints", choices=CONSTRAINTS, default=None,
-                     help="single: the critical pair only (the paper); all: a QP row for every pair within 0.5 m "
-                          "(default: the scenario's [safety] constraints, else single)")
+                     help="with --paper: single: the critical pair only (the paper); all: a QP row for every pair "
+                          "within 0.5 m (default: the scenario's [safety] constraints, else single)")
+    _add_mode(run)
     run.add_argument("--robot", metavar="PATH.urdf", default=None, help="another serial arm (default: the FANUC)")
     run.add_argument("--capsules", metavar="FILE", default=None, help="its collision capsules (TOML [[capsules]]); default: fitted")
     run.add_argument("--limits", metavar="FILE", default=None, help="its acceleration and jerk limits (TOML, deg)")
@@ -218,6 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
     sw.add_argument("--json", metavar="PATH", default=None)
     sw.add_argument("--markdown", metavar="PATH", default=None)
+    _add_mode(sw)
     sw.set_defaults(func=_sweep)
 
     cp = sub.add_parser("compare", help="JSSA vs SSA vs no filter on one scenario (Fig. 6 / Fig. 8)")
@@ -230,6 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--png", metavar="DIR", default=None, help="write each algorithm's profile as a PNG")
     cp.add_argument("--json", metavar="PATH", default=None)
     cp.add_argument("--markdown", metavar="PATH", default=None)
+    _add_mode(cp)
     cp.set_defaults(func=_compare)
 
     bn = sub.add_parser("bench", help="step latency (median, p99, max) against the native library floor")

@@ -43,12 +43,12 @@ class Progress:
 
 
 def _run_cell(args) -> dict:
-    scenario_path, algo, l1, l2, d_min = args
+    scenario_path, algo, l1, l2, d_min, options = args
     from .scenario import load_scenario
     from .simulation import run_scenario
 
     sc = load_scenario(scenario_path)
-    res = run_scenario(sc, algo, IndexParams(d_min=d_min, lambda1=l1, lambda2=l2))
+    res = run_scenario(sc, algo, IndexParams(d_min=d_min, lambda1=l1, lambda2=l2), **options)
     return {"lambda1": l1, "lambda2": l2, "algorithm": algo, **res.metrics}
 
 
@@ -72,21 +72,25 @@ def _parallel(jobs: list, label: str, workers: int | None, progress: bool | None
 
 
 def sweep(scenario_path: str, lambda1s, lambda2s, d_min: float = 0.05, workers: int | None = None,
-          progress: bool | None = None) -> list[dict]:
+          progress: bool | None = None, paper: bool | None = None, human_velocity_clip: float | None = None) -> list[dict]:
     """Table I on a scenario: one JSSA run per (lambda1, lambda2) cell, in parallel processes.
-    Invalid pairs are refused up front with the reason."""
+    Invalid pairs are refused up front with the reason. `paper`, `human_velocity_clip`: as in
+    `run_scenario`."""
     for l1 in lambda1s:
         for l2 in lambda2s:
             check_lambdas(float(l1), float(l2))
-    jobs = [(str(scenario_path), "jssa", float(l1), float(l2), d_min) for l2 in lambda2s for l1 in lambda1s]
+    options = dict(paper=paper, human_velocity_clip=human_velocity_clip)
+    jobs = [(str(scenario_path), "jssa", float(l1), float(l2), d_min, options) for l2 in lambda2s for l1 in lambda1s]
     return _parallel(jobs, "sweep", workers, progress)
 
 
 def compare(scenario_path: str, algos, params: IndexParams | None = None, workers: int | None = None,
-            progress: bool | None = None) -> list[dict]:
-    """One run per algorithm on the same scenario (the paper's JSSA vs SSA)."""
+            progress: bool | None = None, paper: bool | None = None, human_velocity_clip: float | None = None) -> list[dict]:
+    """One run per algorithm on the same scenario (the paper's JSSA vs SSA). `paper`,
+    `human_velocity_clip`: as in `run_scenario`."""
     p = params or IndexParams()
-    jobs = [(str(scenario_path), a, p.lambda1, 0.0 if a == "ssa" else p.lambda2, p.d_min) for a in algos]
+    options = dict(paper=paper, human_velocity_clip=human_velocity_clip)
+    jobs = [(str(scenario_path), a, p.lambda1, 0.0 if a == "ssa" else p.lambda2, p.d_min, options) for a in algos]
     return _parallel(jobs, "compare", workers, progress)
 
 
@@ -134,7 +138,8 @@ def compare_markdown(runs: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def profile_figure(scenario_path: str, algo: str, params: IndexParams, path: Path | str) -> Path:
+def profile_figure(scenario_path: str, algo: str, params: IndexParams, path: Path | str,
+                   paper: bool | None = None) -> Path:
     """The paper's Fig. 6 / Fig. 8 profile of one run as a PNG: distance with d_min, relative
     velocity, relative acceleration, critical link ids, activity, joint jerks against their bounds."""
     import matplotlib
@@ -146,7 +151,7 @@ def profile_figure(scenario_path: str, algo: str, params: IndexParams, path: Pat
     from .simulation import run_scenario
 
     sc = load_scenario(scenario_path)
-    res = run_scenario(sc, algo, params)
+    res = run_scenario(sc, algo, params, paper=paper)
     log, robot_jerk = res.log, np.degrees(res.log.u)
     from .robot import RobotModel
 

@@ -39,16 +39,16 @@ def make_report(out: Path | str = "docs", feasibility_samples: int = 2000, worke
     handover = str(SCENARIOS / "handover.toml")
     results: dict = {}
 
-    cells = sweep(approach, lambdas, lambdas, workers=workers, progress=False)
+    cells = sweep(approach, lambdas, lambdas, workers=workers, progress=False, paper=True)
     results["table_i"] = cells
-    runs = compare(approach, ["jssa", "ssa", "none"], IndexParams(), workers=workers, progress=False)
+    runs = compare(approach, ["jssa", "ssa", "none"], IndexParams(), workers=workers, progress=False, paper=True)
     results["comparison"] = runs
-    ho = compare(handover, ["jssa", "none"], IndexParams(), workers=workers, progress=False)
+    ho = compare(handover, ["jssa", "none"], IndexParams(), workers=workers, progress=False, paper=True)
     results["handover"] = ho
     figures = {
-        "approach_jssa": profile_figure(approach, "jssa", IndexParams(), fig / "approach_retreat-jssa.png"),
-        "approach_ssa": profile_figure(approach, "ssa", IndexParams(lambda2=0.0), fig / "approach_retreat-ssa.png"),
-        "handover_jssa": profile_figure(handover, "jssa", IndexParams(), fig / "handover-jssa.png"),
+        "approach_jssa": profile_figure(approach, "jssa", IndexParams(), fig / "approach_retreat-jssa.png", paper=True),
+        "approach_ssa": profile_figure(approach, "ssa", IndexParams(lambda2=0.0), fig / "approach_retreat-ssa.png", paper=True),
+        "handover_jssa": profile_figure(handover, "jssa", IndexParams(), fig / "handover-jssa.png", paper=True),
     }
     try:
         from .feasibility import feasibility_grid, verify_index

@@ -11,6 +11,7 @@ import numpy as np
 
 from .controller import Controller, ControllerConfig, Tick
 from .dynamics import TAU
+from .guard import GuardParams
 from .metrics import run_metrics
 from .robot import RobotModel
 from .safety import IndexParams
@@ -76,11 +77,12 @@ class RunResult:
 
 def controller_for(scenario: Scenario, robot: RobotModel, algorithm: str, params: IndexParams,
                    tau: float = TAU, host_delay: float = 0.1, constraints: str = "single", paper: bool = False,
-                   human_velocity_clip: float | None = None) -> Controller:
+                   human_velocity_clip: float | None = None, guard: GuardParams | None = None) -> Controller:
     start = None if scenario.start_deg is None else np.radians(scenario.start_deg)
     waypoints = [np.radians(w) for w in scenario.waypoints_deg]
     config = ControllerConfig(algorithm=algorithm, params=params, tau=tau, host_delay=host_delay,
-                              constraints=constraints, paper=paper, human_velocity_clip=human_velocity_clip)
+                              constraints=constraints, paper=paper, human_velocity_clip=human_velocity_clip,
+                              guard=guard or GuardParams())
     return Controller(robot, scenario.task, config, scenario.obstacles, start=start,
                       waypoints=waypoints, segment_time=scenario.segment_time, people=scenario.people)
 
@@ -88,7 +90,8 @@ def controller_for(scenario: Scenario, robot: RobotModel, algorithm: str, params
 def run_scenario(scenario: Scenario, algorithm: str = "jssa", params: IndexParams | None = None,
                  record: Path | str | None = None, robot: RobotModel | None = None,
                  tau: float = TAU, host_delay: float | None = None, constraints: str | None = None,
-                 paper: bool | None = None, human_velocity_clip: float | None = None) -> RunResult:
+                 paper: bool | None = None, human_velocity_clip: float | None = None,
+                 guard: GuardParams | None = None) -> RunResult:
     """Run a scenario headless. Parameters not given (None) come from the scenario's [safety]
     table, then from the defaults (`paper`: False, the default guard; `constraints`, which only
     the paper's filter reads: single, the critical pair; `human_velocity_clip`: none)."""
@@ -101,7 +104,8 @@ def run_scenario(scenario: Scenario, algorithm: str = "jssa", params: IndexParam
     paper = s.get("paper", False) if paper is None else paper
     if human_velocity_clip is None:
         human_velocity_clip = s.get("human_velocity_clip")
-    ctrl = controller_for(scenario, robot, algorithm, params, tau, host_delay, constraints, paper, human_velocity_clip)
+    ctrl = controller_for(scenario, robot, algorithm, params, tau, host_delay, constraints, paper, human_velocity_clip,
+                          guard)
     ticks = int(round(scenario.duration / tau))
     log = RunLog(ticks, robot.nq, scene=record is not None, people=scenario.people)
     poses = scenario.pose_track(np.arange(ticks) * tau)

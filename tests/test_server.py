@@ -28,7 +28,6 @@ import pytest
 from app.inputs import (JUMP, NOT_FINITE, OFF_AREA, OFF_FLOOR, OUT_OF_REACH, TILTED, UNDER_FLOOR, HumanInput,
                         yaw_quaternion)
 from app.probe import DemoClient
-from app.world import PAPER_IN_LIBRARY
 from jssa.dynamics import TAU
 from jssa.geometry import DistanceModel
 from jssa.human import HumanPose, HumanShape, human_capsules, shoulder_world
@@ -463,7 +462,6 @@ def test_paper_flag_keeps_the_papers_filter_and_its_critical_pair(tmp_path):
     assert applied.endswith("task home, paper")  # (not every nearby pair)
 
 
-@pytest.mark.skipif(not PAPER_IN_LIBRARY, reason="jssa.controller.ControllerConfig has no `paper` field yet")
 def test_paper_reaches_the_controller_config():
     """build_controller, through which every controller of the demo is built, sets
     ControllerConfig.paper."""
