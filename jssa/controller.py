@@ -53,9 +53,6 @@ ROBOT_SPEED_TOWARD = 0.05
 """m/s: a tick below d_min is the robot's fault when the robot's point of a pair below d_min
 moves toward that person faster than this, whatever the person did."""
 NO_VIOLATION, HUMAN_CAUSED, ROBOT_CAUSED = 0, 1, 2
-PACE_STEP, MAX_PACE = 1.0, 1.0
-"""The guard's host slows down: each replan after a safety action stretches the next plans by
-PACE_STEP, up to MAX_PACE times their time, until a plan runs through untouched."""
 
 
 @dataclass
@@ -281,8 +278,6 @@ class Controller:
             reached = np.max(np.abs(self.q - self.buffer.plan.goals[-1])) < np.radians(0.5) and at_rest(self.state, 1e-3)
             if reached or not self._plan_disturbed:
                 self.task.finished_plan(self.buffer.plan)
-            if guarded and not self._plan_disturbed:
-                self.task.pace = 1.0    # a plan ran through untouched: the host's own pace again
             self.buffer.clear()
             self.host_due = t
         if self.task.follows_hand and self.task.wants_replan(self.state, hand, hand_speed) and self.host_due is None:
@@ -322,9 +317,10 @@ class Controller:
         # (the guard's critical pair is the closest person pair an arm motion can change)
         pair = self.distance.critical_pair(segments, vel, self._person_pairs if guarded else None)
         if guarded:
+            bounds = admissible_jerk(self.ddq, self.robot.limits, tau, self.q, self.dq)
             fixtures = self.filter.fixture_pairs(self.distance, segments, vel)
             out = self.filter(self.q, self.dq, self.ddq, u_nom, pair, fixtures, segments, vel,
-                              self.distance.human_radii, self.distance.movable)
+                              self.distance.human_radii, self.distance.movable, bounds)
         elif getattr(self.filter, "wants_all_pairs", False):
             others = self.filter.candidate_pairs(self.distance, segments, vel, self.config.activation)
             out = self.filter(self.q, self.dq, self.ddq, u_nom, pair, others)
@@ -332,8 +328,7 @@ class Controller:
             out = self.filter(self.q, self.dq, self.ddq, u_nom, pair)
         u, braked = out.u, False
         if guarded:  # the braking shield: keep u only if the arm can still stop clear of everyone
-            lo, hi = admissible_jerk(self.ddq, self.robot.limits, tau, self.q, self.dq)
-            u, braked = self.shield(self._x_k, out.u, lo, hi, segments, vel, pair.distance)
+            u, braked = self.shield(self._x_k, out.u, *bounds, segments, vel, pair.distance)
         action = out.active or braked
         t2 = time.perf_counter()
 
@@ -351,7 +346,6 @@ class Controller:
             replan = self._replan_pending and self.quiet >= self.config.guard.quiet_ticks
             if replan:
                 self._replan_pending = False
-                self.task.pace = min(MAX_PACE, PACE_STEP * self.task.pace)  # the host plans slower
         else:
             replan = self.was_active and not action  # --paper: on the first inactive tick
         if replan:

@@ -33,7 +33,7 @@ from .geometry import CriticalPair, DistanceModel, human_agent_id, human_index, 
 from .human import RIGHT_ARM
 from .multi import MultiRowQP
 from .safety import (
-    RHO_MIN, FilterOutput, IndexParams, InvalidParameter, JSSAFilter, admissible_jerk, distance_derivatives,
+    RHO_MIN, FilterOutput, IndexParams, InvalidParameter, JSSAFilter, distance_derivatives,
     predicted_relative_state, safety_index,
 )
 
@@ -154,6 +154,24 @@ class GuardFilter(JSSAFilter):
         keep = fixture & ((d < g.fixture_activation) | (psi_max >= 0.0))
         return [distance.pair(k, human_segments, human_velocity) for k in np.flatnonzero(keep).tolist()]
 
+    def people_far(self, d0: float, dq: np.ndarray, ddq: np.ndarray, human_velocity: np.ndarray) -> bool:
+        """Whether no person pair can need a row: the closest movable one is beyond `activation`
+        and even the fastest arm point and person cannot make phi (plus one tick's rise) reach
+        zero. With reach r_j per joint, the arm's points move at most V = r'|dq|, accelerate at
+        most A = r'|ddq| + r'|dq| (sum |dq|) and jerk at most r' jmax + 3 r'|ddq| sum|dq| +
+        r'|dq| (sum |dq|)^2 (the rigid-body terms bounded joint by joint); with the people's
+        largest point speed v_H, phi <= d_min^2 - d^2 + lambda1 (V + v_H) + lambda2 A."""
+        p, g, tau = self.params, self.guard, self.tau
+        if d0 < g.activation:
+            return False
+        r = self.robot.reach
+        w, al = float(np.abs(dq).sum()), float(np.abs(ddq).sum())
+        V = float(r @ np.abs(dq)) + math.sqrt(float(np.vecdot(human_velocity, human_velocity).max()))
+        A = float(r @ np.abs(ddq)) + float(r @ np.abs(dq)) * w
+        J = float(r @ self.robot.limits.jerk) + 3.0 * float(r @ np.abs(ddq)) * w + float(r @ np.abs(dq)) * w * w
+        rise = tau * (2.0 * (d0 + 3.0) * V + p.lambda1 * A + p.lambda2 * J)
+        return p.d_min * p.d_min - d0 * d0 + p.lambda1 * V + p.lambda2 * A + rise < 0.0
+
     def fixture_row(self, q, dq, ddq, pair: CriticalPair) -> tuple[np.ndarray, float]:
         """The fixture's linear row: psi(x_{k+1}) <= its decay bound (`decay_bound`)."""
         g, tau = self.guard, self.tau
@@ -165,13 +183,17 @@ class GuardFilter(JSSAFilter):
 
     def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair, fixtures: list[CriticalPair],
                  human_segments: np.ndarray, human_velocity: np.ndarray, human_radii: np.ndarray,
-                 movable: np.ndarray) -> FilterOutput:
+                 movable: np.ndarray, bounds: tuple[np.ndarray, np.ndarray]) -> FilterOutput:
         """One QP over the rows of every person pair that is near or may reach phi >= 0 this
         tick, the receiving hand's speed caps and the `fixtures` rows. `pair`: the closest
         movable person pair (telemetry: its d, d-dot, d-ddot, phi). `active` when the rows
-        changed the command (a clip to U alone is not a safety action)."""
+        changed the command (a clip to U alone is not a safety action). `bounds`: U, (lo, hi) of
+        `admissible_jerk` at this state (rad/s^3)."""
         p, g, tau = self.params, self.guard, self.tau
-        lo, hi = admissible_jerk(ddq, self.robot.limits, tau, q, dq)
+        lo, hi = bounds
+        u0 = np.minimum(np.maximum(u_nom, lo), hi)
+        if self.people_far(pair.distance, dq, ddq, human_velocity) and not fixtures:
+            return FilterOutput(u0, False, False, pair.distance, 0.0, 0.0, -math.inf, 0.0, 0.0)
         pp = person_pairs(self.robot, movable, q, dq, ddq, human_segments, human_velocity, human_radii, tau)
         _, d, d_dot, d_ddot = batch_derivatives(pp.delta, pp.radius_sum)
         phi = p.d_min * p.d_min - d * d - p.lambda1 * d_dot - p.lambda2 * d_ddot
@@ -199,7 +221,6 @@ class GuardFilter(JSSAFilter):
         out = dict(d=pair.distance, d_dot=float(d_dot[c]) if c is not None else 0.0,
                    d_ddot=float(d_ddot[c]) if c is not None else 0.0, phi=float(phi[c]) if c is not None else -math.inf)
         speeds = self._relative_speeds(pp.delta[c]) if c is not None else (0.0, 0.0)
-        u0 = np.minimum(np.maximum(u_nom, lo), hi)
         self.rows = sum(len(x) for x in Ss)
         if not Ls:
             return FilterOutput(u0, False, False, rel_velocity=speeds[0], rel_acceleration=speeds[1], **out)

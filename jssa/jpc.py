@@ -124,9 +124,8 @@ class JerkPlanner:
         r = goal[rows] - free_response(x0, N, self.tau)[rows]
         return E.T @ np.linalg.solve(gram, r)
 
-    def segment(self, x0: np.ndarray, target: np.ndarray, scale: float | None = None, pace: float = 1.0) -> np.ndarray:
-        """Jerks (N x n) from state x0 (3 x n) to rest at `target` (n,), all joints together,
-        over `pace` (>= 1) times the segment time the limits ask for."""
+    def segment(self, x0: np.ndarray, target: np.ndarray, scale: float | None = None) -> np.ndarray:
+        """Jerks (N x n) from state x0 (3 x n) to rest at `target` (n,), all joints together."""
         scale = self.scale if scale is None else scale
         lim = self.limits
         D = np.abs(target - x0[0])
@@ -137,7 +136,7 @@ class JerkPlanner:
             float(np.max(np.sqrt(5.774 * D / (scale * lim.acceleration)))),
             float(np.max(np.cbrt(60.0 * D / (scale * lim.jerk)))),
             float(np.max(2.0 * np.abs(x0[1]) / (scale * lim.acceleration))),
-        ) * pace
+        )
         goal = np.vstack([target, np.zeros_like(target), np.zeros_like(target)])
         return self._stretch(x0, goal, T, [0, 1, 2], scale)
 
@@ -174,13 +173,11 @@ class JerkPlanner:
                     break
         raise PlanningError(f"JPC: no plan within the limits found from this state (tried up to {N * self.tau:.1f} s)")
 
-    def plan(self, x0: np.ndarray, waypoints: list[np.ndarray], segment_time: float | None = None,
-             pace: float = 1.0) -> Plan:
+    def plan(self, x0: np.ndarray, waypoints: list[np.ndarray], segment_time: float | None = None) -> Plan:
         """Jerks through every waypoint (rad), at rest at each, from state x0 (3 x n).
 
         `segment_time` (s) is the time asked for between waypoints; a segment that cannot be
-        done within the limits in that time is stretched. `pace` (>= 1) stretches every segment
-        by that factor (a host that slows down where the safety filter had to act).
+        done within the limits in that time is stretched.
         """
         chunks, ends, goals = [], [], []
         x = x0.copy()
@@ -191,11 +188,11 @@ class JerkPlanner:
                 saved = self.min_segment_time
                 self.min_segment_time = max(saved, segment_time)
                 try:
-                    jerks = self.segment(x, w, pace=pace)
+                    jerks = self.segment(x, w)
                 finally:
                     self.min_segment_time = saved
             else:
-                jerks = self.segment(x, w, pace=pace)
+                jerks = self.segment(x, w)
             chunks.append(jerks)
             total += len(jerks)
             ends.append(total)

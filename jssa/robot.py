@@ -3,6 +3,7 @@ kinematics of a point on a link up to the jerk (paper eq. 10)."""
 
 from __future__ import annotations
 
+import functools
 import math
 import tomllib
 from dataclasses import dataclass
@@ -145,6 +146,24 @@ class RobotModel:
             if len(cfg["limits"][key]) != model.nq:
                 raise ValueError(f"{limits or urdf}: {key} needs {model.nq} values")
         return cls(urdf.parent / "robot.toml", config=cfg)
+
+    @functools.cached_property
+    def reach(self) -> np.ndarray:
+        """Per joint, an upper bound (m) of the distance from its axis to any capsule point it
+        moves: the offsets of the joints after it plus the farthest end (and radius) of a
+        capsule it carries. Turning joint j by dq_j moves no capsule point further than
+        reach[j] |dq_j| (a chain: every later joint is carried)."""
+        placements = self.model.jointPlacements
+        out = np.zeros(self.nq)
+        for j in range(1, self.model.njoints):
+            carried = [c for c, joint in enumerate(self.capsule_joint) if joint >= j]
+            if not carried:
+                continue
+            after = sum(float(np.linalg.norm(placements[i].translation)) for i in range(j + 1, self.model.njoints))
+            ends = max(max(float(np.linalg.norm(e)) for e in self.capsule_in_joint[c]) + self.capsules[c].radius
+                       for c in carried)
+            out[self.model.joints[j].idx_v] = after + ends
+        return out
 
     # ---- forward kinematics -------------------------------------------------------------------
     def forward(self, q: np.ndarray) -> None:

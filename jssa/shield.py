@@ -24,21 +24,11 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from .braking import brake_jerk, brake_profile
+from .braking import brake_jerk, brake_profile, joint_stop_reach
 from .geometry import capsule_clearance
 from .dynamics import step_joints
 from .jpc import rollout
 from .robot import RobotModel
-
-
-def arm_reach(robot: RobotModel) -> float:
-    """An upper bound (m) of the distance from any joint axis to any point of a capsule after
-    it: the sum of the joint offsets plus the farthest capsule end and its radius. A joint
-    turning by dq moves no capsule point further than this times |dq|."""
-    offsets = sum(float(np.linalg.norm(robot.model.jointPlacements[j].translation)) for j in range(1, robot.model.njoints))
-    ends = max(float(max(np.linalg.norm(a), np.linalg.norm(b))) + c.radius
-               for c, (a, b) in zip(robot.capsules, robot.capsule_in_joint))
-    return offsets + ends
 
 
 class BrakingShield:
@@ -56,7 +46,7 @@ class BrakingShield:
         self.margin = margin
         self.tau = tau
         self.fractions = np.linspace(0.0, 1.0, samples)
-        self.reach = arm_reach(robot)
+        self.reach = robot.reach
         lim = robot.limits
         self.amax, self.jmax = lim.acceleration, lim.jerk
         self.brakes = 0    # ticks on which the shield replaced the filter's command
@@ -89,17 +79,19 @@ class BrakingShield:
             worst = min(worst, float(capsule_clearance(robot, self.robot_radii, moved, self.human_radii).min()))
         return worst
 
-    def brake_clearance(self, q, dq, ddq, human_segments, human_velocity, d_person: float) -> float:
+    def brake_clearance(self, q, dq, ddq, human_segments, human_velocity, d_person: float, v_human: float) -> float:
         """The clearance along the brake from (q, dq, ddq); inf when it cannot come near
-        d_min + margin (the travel bound of the module docstring)."""
+        d_min + margin: when `d_person` (the closest movable robot x person distance, m) exceeds
+        it by more than the arm's points can travel during the brake (reach times each joint's
+        stopping reach) plus the people's (`v_human`, their largest point speed, m/s, for the
+        brake's duration)."""
         profile = brake_profile(q, dq, ddq, self.amax, self.jmax)
         T = float(profile.duration.max())
+        travel = float(self.reach @ joint_stop_reach(dq, ddq, self.amax, self.jmax))
+        if d_person - travel - v_human * T > self.d_min + self.margin:
+            return math.inf
         times = T * self.fractions
         qs, _, _ = profile.state_at(times)
-        travel = self.reach * float(np.abs(qs - q).max(axis=0).sum())
-        v_h = float(np.sqrt(np.vecdot(human_velocity, human_velocity).max())) if human_velocity is not None else 0.0
-        if d_person - travel - v_h * T > self.d_min + self.margin:
-            return math.inf
         return self.clearance(qs, times, human_segments, human_velocity)
 
     def __call__(self, x_k: tuple[np.ndarray, np.ndarray, np.ndarray], u: np.ndarray, lo: np.ndarray,
@@ -111,11 +103,13 @@ class BrakingShield:
         q, dq, ddq = x_k
         tau = self.tau
         need = self.d_min + self.margin
-        kept = self.brake_clearance(*step_joints(q, dq, ddq, u, tau), human_segments, human_velocity, d_person)
+        v_human = math.sqrt(float(np.vecdot(human_velocity, human_velocity).max()))
+        kept = self.brake_clearance(*step_joints(q, dq, ddq, u, tau), human_segments, human_velocity, d_person, v_human)
         if kept >= need:
             return u, False
         brake = np.minimum(np.maximum(brake_jerk(dq, ddq, self.amax, self.jmax, tau), lo), hi)
-        braking = self.brake_clearance(*step_joints(q, dq, ddq, brake, tau), human_segments, human_velocity, d_person)
+        braking = self.brake_clearance(*step_joints(q, dq, ddq, brake, tau), human_segments, human_velocity, d_person,
+                                       v_human)
         if kept > braking:
             return u, False
         self.brakes += 1

@@ -21,7 +21,6 @@ class Task:
     name = "task"
     done = False
     follows_hand = False  # whether wants_replan needs to be asked every tick
-    pace = 1.0            # >= 1: plans take this many times their time (the guard slows a host it had to correct)
 
     def __init__(self, robot: RobotModel, planner: JerkPlanner):
         self.robot = robot
@@ -65,7 +64,7 @@ class HomeTask(Task):
     def plan(self, x, hand):
         if np.max(np.abs(x[0] - self.home)) < self.tol and at_rest(x):
             return None
-        return self.planner.plan(x, [self.home], pace=self.pace)
+        return self.planner.plan(x, [self.home])
 
 
 class WaypointTask(Task):
@@ -83,7 +82,7 @@ class WaypointTask(Task):
         self.reached = 0
 
     def plan(self, x, hand):
-        return self.planner.plan(x, [self.waypoints[self.index]], self.segment_time, pace=self.pace)
+        return self.planner.plan(x, [self.waypoints[self.index]], self.segment_time)
 
     def finished_plan(self, plan):
         self.reached += 1
@@ -128,7 +127,7 @@ class HandoverTask(Task):
         q_goal, self.ik_residual = self.robot.inverse_kinematics_position(self.goal, x[0])
         if np.max(np.abs(q_goal - x[0])) < 1e-4 and at_rest(x):
             return None
-        return self.planner.plan(x, [q_goal], self.segment_time, pace=self.pace)
+        return self.planner.plan(x, [q_goal], self.segment_time)
 
     def offset(self, hand: np.ndarray) -> np.ndarray:
         """Where the tool goes relative to the hand (m, world)."""
