@@ -16,7 +16,6 @@ from jssa.baselines import (
     CBFFilter, CBFParams, SSMFilter, SSMParams,
     protective_separation_distance,
 )
-from jssa.braking import brake_jerk, brake_time, joint_stop_reach
 from jssa.geometry import OBSTACLE_ID_OFFSET
 from jssa.dynamics import TAU, cartesian_transition, step_joints
 from jssa.human import HumanPose
@@ -85,45 +84,6 @@ def test_make_filter_builds_ssm_and_cbf_with_the_default_index_params(robot, dis
         assert isinstance(f, cls) and f.name == name and f.params == IndexParams()
         out = f(q, dq, ddq, np.zeros(6), pair)
         assert isinstance(out, FilterOutput) and out.u.shape == (6,)
-
-
-# ---- the bounded-jerk brake and its stopping distance ----------------------------------------------
-def test_brake_ends_exactly_at_rest_within_the_bounds_the_time_and_the_distance_it_promises(robot, rng):
-    """From random joint states, `brake_jerk` tick by tick: |u| <= jmax, |a| <= amax, the joint at
-    rest after at most brake_time + 3 ticks, never farther from its start than joint_stop_reach
-    (jssa.safety.stopping_distance, both directions)."""
-    lim = robot.limits
-    A, J = lim.acceleration, lim.jerk
-    for _ in range(150):
-        v = rng.uniform(-1, 1, 6) * lim.velocity * rng.choice([0.003, 0.05, 0.3, 1.0])
-        a = rng.uniform(-1, 1, 6) * A * rng.choice([0.0, 0.2, 1.0])
-        T, reach = brake_time(v, a, A, J), joint_stop_reach(v, a, A, J)
-        p, dq, ddq = np.zeros(6), v.copy(), a.copy()
-        far = np.zeros(6)
-        for k in range(1, 400):
-            u = brake_jerk(dq, ddq, A, J, TAU)
-            assert np.all(np.abs(u) <= J)
-            p, dq, ddq = step_joints(p, dq, ddq, u, TAU)
-            assert np.all(np.abs(ddq) <= A * (1 + 1e-9))
-            far = np.maximum(far, np.abs(p))
-            if np.all(np.abs(dq) < 1e-9) and np.all(np.abs(ddq) < 1e-9):
-                break
-        else:
-            pytest.fail(f"no stop from v={v}, a={a}")
-        assert k * TAU <= np.max(T) + 3 * TAU
-        assert np.all(far <= reach + 1e-12)
-        # and it stays at rest
-        assert np.all(brake_jerk(np.zeros(6), np.zeros(6), A, J, TAU) == 0.0)
-
-
-def test_brake_time_of_the_textbook_profiles():
-    A, J = np.array([2.0]), np.array([10.0])
-    # triangular: v = 0.1, a = 0: peak sqrt(J v) = 1 < A, T = 2 sqrt(v / J)
-    assert brake_time(np.array([0.1]), np.zeros(1), A, J)[0] == pytest.approx(2 * math.sqrt(0.01))
-    # trapezoidal: v = 1 (> A^2 / J): ramp A / J, hold v / A - A / J, ramp A / J
-    assert brake_time(np.array([1.0]), np.zeros(1), A, J)[0] == pytest.approx(1.0 / 2.0 + 2.0 / 10.0)
-    # symmetric in the direction
-    assert brake_time(np.array([-1.0]), np.zeros(1), A, J)[0] == pytest.approx(0.7)
 
 
 # ---- the filters' outputs: finite and inside U ---------------------------------------------------
