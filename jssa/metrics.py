@@ -6,6 +6,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .controller import HUMAN_CAUSED, ROBOT_CAUSED
+
 if TYPE_CHECKING:  # pragma: no cover
     from .robot import Limits
     from .simulation import RunLog
@@ -22,11 +24,14 @@ def run_metrics(log: "RunLog", limits: "Limits", d_min: float, tau: float, goal_
     """Every figure of one run. Trigger times are the start times of the first and last ticks
     whose command differed from the nominal; the mean critical velocity and acceleration are the
     norms of the critical pair's relative velocity and acceleration, averaged over active ticks
-    (None when the filter never acted)."""
+    (None when the filter never acted). `min_distance` is the critical pair's (Table I, fixtures
+    included); the safety counts are of the closest robot x person pair (`log.d_person`), a tick
+    below d_min split by who moved into whom (`log.violation`)."""
     active = log.active.astype(bool)
     act_idx = np.flatnonzero(active)
     step_us = log.safety_time_s * 1e6
     u_ratio = np.abs(log.u) / limits.jerk
+    switches = np.sum(np.diff(np.r_[0, active.astype(int)]) == 1)  # idle -> active edges
     return {
         "min_distance": float(np.min(log.d)),
         "first_trigger_s": _opt(log.t[act_idx[0]] if act_idx.size else None),
@@ -34,8 +39,11 @@ def run_metrics(log: "RunLog", limits: "Limits", d_min: float, tau: float, goal_
         "active_duration_s": float(act_idx.size * tau),
         "mean_critical_velocity": _opt(np.mean(log.rel_velocity[active]) if act_idx.size else None),
         "mean_critical_acceleration": _opt(np.mean(log.rel_acceleration[active]) if act_idx.size else None),
-        "violation_ticks": int(np.sum(log.d < d_min)),
-        "collision_ticks": int(np.sum(log.d <= 0.0)),
+        "min_person_distance": float(np.min(log.d_person)),
+        "violation_ticks": int(np.sum(log.d_person < d_min)),
+        "robot_caused_violation_ticks": int(np.sum(log.violation == ROBOT_CAUSED)),
+        "human_caused_violation_ticks": int(np.sum(log.violation == HUMAN_CAUSED)),
+        "collision_ticks": int(np.sum(log.d_person <= 0.0)),
         "infeasible_ticks": int(np.sum(log.infeasible)),
         "max_jerk_ratio": float(np.max(u_ratio)),
         "ticks_at_jerk_bound": int(np.sum(np.any(u_ratio >= 1.0 - 1e-6, axis=1))),
@@ -43,7 +51,8 @@ def run_metrics(log: "RunLog", limits: "Limits", d_min: float, tau: float, goal_
         "max_acceleration_ratio": float(np.max(np.abs(log.ddq) / limits.acceleration)),
         "min_joint_range_margin_deg": float(np.degrees(np.min(np.minimum(limits.upper - log.q, log.q - limits.lower)))),
         "final_joint_error_deg": float(np.degrees(np.max(np.abs(log.q[-1] - goal_q)))),
-        "triggers": int(np.sum(np.diff(np.r_[0, active.astype(int)]) == 1)),
+        "triggers": int(switches),
+        "active_switches": int(switches),
         "internal_replans": int(np.sum(log.internal_replan)),
         "host_replans": int(np.sum(log.host_replan)),
         "ticks": int(len(log.t)),
@@ -68,7 +77,10 @@ def format_table(metrics: dict) -> str:
         ("active duration", f(metrics["active_duration_s"], " s")),
         ("mean critical velocity", f(metrics["mean_critical_velocity"], " m/s")),
         ("mean critical acceleration", f(metrics["mean_critical_acceleration"], " m/s^2")),
+        ("min person distance", f(metrics["min_person_distance"], " m")),
         ("ticks below d_min / colliding", f"{metrics['violation_ticks']} / {metrics['collision_ticks']}"),
+        ("ticks below d_min: robot- / human-caused",
+         f"{metrics['robot_caused_violation_ticks']} / {metrics['human_caused_violation_ticks']}"),
         ("infeasible ticks", f(metrics["infeasible_ticks"])),
         ("max |u| / u_max", f(metrics["max_jerk_ratio"])),
         ("max |v| / v_max, |a| / a_max", f"{f(metrics['max_velocity_ratio'])}, {f(metrics['max_acceleration_ratio'])}"),
