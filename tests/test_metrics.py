@@ -1,11 +1,15 @@
-"""The metrics of a run: who moved into whom, the guard's switches."""
+"""The metrics of a run: who moved into whom, the guard's switches, and whether a stop could have
+avoided a violation."""
 
 import numpy as np
 
+from jssa.braking import capsule_clearance
 from jssa.controller import HUMAN_CAUSED, ROBOT_CAUSED
 from jssa.dynamics import TAU
-from jssa.metrics import format_table, run_metrics
-from jssa.simulation import RunLog
+from jssa.human import HumanPose, human_capsules
+from jssa.metrics import format_table, person_segments, run_metrics, stop_counterfactual
+from jssa.scenario import load_scenario
+from jssa.simulation import RunLog, run_scenario
 
 D_MIN = 0.05
 
@@ -43,3 +47,49 @@ def test_active_switches_count_the_idle_to_active_edges(robot):
     assert run_metrics(log, robot.limits, D_MIN, TAU, robot.home)["active_switches"] == 4
     log.active[:] = False
     assert run_metrics(log, robot.limits, D_MIN, TAU, robot.home)["active_switches"] == 0
+
+
+def turning_arm_log(robot, shape, j1_start: float, j1_speed: float, person, ticks: int):
+    """(log, the person's capsules per tick) of the arm turning J1 at a constant j1_speed (rad/s)
+    from j1_start (rad) off home, and a person at person(t) -> HumanPose; d_person from the
+    capsules, as the controller logs it (the state after each tick, the distance at its start)."""
+    t = np.arange(ticks + 1) * TAU
+    q = np.tile(robot.home, (ticks + 1, 1))
+    q[:, 0] += j1_start + j1_speed * t
+    humans = np.array([human_capsules(person(tk), shape) for tk in t[:-1]])
+    log = RunLog(ticks)
+    log.t[:] = t[:-1]
+    log.q[:], log.dq[:, 0] = q[1:], j1_speed
+    arm = np.array([robot.capsule_segments(qk) for qk in q[:-1]])
+    radii = np.array([c.radius for c in robot.capsules])
+    log.d_person[:] = capsule_clearance(arm, radii, humans, shape.radii).min(axis=(1, 2))
+    return log, humans
+
+
+def test_a_person_walking_into_the_fixed_base_is_unavoidable_whatever_the_arm_does(robot, shape):
+    # from behind the pedestal at 0.5 m/s, on into the base, while the arm turns away
+    walk = lambda t: HumanPose(-1.5 + min(0.5 * t, 1.25), 0.0, 0.0)  # noqa: E731
+    log, humans = turning_arm_log(robot, shape, 0.0, 0.3, walk, 500)
+    cf = stop_counterfactual(log, robot, humans, shape.radii, D_MIN, TAU)
+    assert cf.stops == 125 and cf.unavoidable
+
+
+def test_a_person_the_moving_tool_turns_into_is_safe_from_a_stop_started_in_time(robot, shape):
+    # the person walks up at 0.4 m/s and stands where the tool's circle passes; the arm turns
+    # J1 into them at 1.5 rad/s (0.7 m/s at the tool): braking takes time, so the stop that
+    # avoids the contact starts well before it
+    walk = lambda t: HumanPose(0.0, max(1.2 - 0.4 * t, 0.62), -np.pi / 2)  # noqa: E731
+    log, humans = turning_arm_log(robot, shape, -1.0, 1.5, walk, 400)
+    cf = stop_counterfactual(log, robot, humans, shape.radii, D_MIN, TAU)
+    assert cf.stops == 125 and not cf.unavoidable
+    assert 0.1 < cf.latest_avoiding_stop_s < 0.5
+
+
+def test_the_person_the_counterfactual_replays_is_the_one_the_controller_saw(robot, shape):
+    sc = load_scenario("approach_retreat")
+    log = run_scenario(sc, "none", robot=robot).log
+    humans = person_segments(sc, len(log.t), TAU, shape)
+    arm = np.array([robot.capsule_segments(q) for q in log.q[:-1]])   # the state at the start of ticks 1..
+    radii = np.array([c.radius for c in robot.capsules])
+    d = capsule_clearance(arm, radii, humans[1:], shape.radii).min(axis=(1, 2))
+    np.testing.assert_allclose(d, log.d_person[1:], atol=1e-9)
