@@ -3,8 +3,10 @@ algorithm comparison of Fig. 6 / Fig. 8, with tables (Markdown) and figures (PNG
 
 from __future__ import annotations
 
+import math
 import os
 import sys
+import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -24,22 +26,42 @@ PAPER_COMPARISON = {"ssa": {"min_distance": 0.360, "active_duration_s": 0.872}, 
 
 
 class Progress:
-    """A one-line progress bar on stderr (silent when not a terminal unless forced)."""
+    """A one-line progress bar on stderr: done / total, the rate (per second) and the time left
+    at that rate, redrawn at most every `interval` s (and at the end, with the time taken).
+    Silent when the stream is not a terminal, unless forced."""
 
-    def __init__(self, total: int, label: str, stream=None, enabled: bool | None = None):
+    def __init__(self, total: int, label: str, stream=None, enabled: bool | None = None, interval: float = 0.25,
+                 clock=time.monotonic):
         self.total, self.label, self.done = total, label, 0
         self.stream = stream or sys.stderr
         self.enabled = self.stream.isatty() if enabled is None else enabled
+        self.interval, self.clock = interval, clock
+        self.start = clock()
+        self._drawn = -math.inf
+        self._width = 0
 
     def step(self, n: int = 1) -> None:
         self.done += n
-        if self.enabled:
-            width = 30
-            fill = int(width * self.done / max(self.total, 1))
-            self.stream.write(f"\r{self.label} [{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total}")
-            if self.done >= self.total:
-                self.stream.write("\n")
-            self.stream.flush()
+        now = self.clock()
+        finished = self.done >= self.total
+        if not self.enabled or (now - self._drawn < self.interval and not finished):
+            return
+        self._drawn = now
+        elapsed = now - self.start
+        rate = self.done / elapsed if elapsed > 0 else 0.0
+        fill = int(30 * self.done / max(self.total, 1))
+        when = (f"in {_clock(elapsed)}" if finished else
+                f"{_clock((self.total - self.done) / rate)} left" if rate > 0 else "")
+        line = f"{self.label} [{'#' * fill}{'.' * (30 - fill)}] {self.done}/{self.total} {rate:.2f}/s {when}"
+        self.stream.write("\r" + line.ljust(self._width) + ("\n" if finished else ""))
+        self._width = len(line)
+        self.stream.flush()
+
+
+def _clock(seconds: float) -> str:
+    """h:mm:ss."""
+    m, s = divmod(int(round(seconds)), 60)
+    return f"{m // 60}:{m % 60:02d}:{s:02d}"
 
 
 def _run_cell(args) -> dict:

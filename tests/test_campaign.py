@@ -1,9 +1,13 @@
 """The randomised safety campaign: reproducible episodes, failures written as replayable scenarios."""
 
+import io
+import itertools
+
 import numpy as np
 import pytest
 
 from jssa.campaign import CampaignConfig, episode, run_campaign
+from jssa.experiments import Progress
 from jssa.scenario import load_scenario
 from jssa.simulation import run_scenario
 
@@ -70,3 +74,15 @@ def test_a_failure_of_the_all_pairs_campaign_replays_with_all_pairs_from_its_fil
     assert replay.metrics["min_distance"] == row["min_distance"]
     single = run_scenario(sc, "jssa", constraints="single")
     assert not np.array_equal(single.log.u, replay.log.u)  # the file's constraints are what the replay used
+
+
+def test_the_progress_bar_shows_done_of_total_the_rate_and_the_time_left():
+    out, clock = io.StringIO(), itertools.count(0.0, 2.0)        # one episode every 2 s
+    bar = Progress(10_000, "campaign", out, enabled=True, clock=lambda: next(clock))
+    bar.step()
+    bar.step()
+    last = out.getvalue().split("\r")[-1]
+    assert "2/10000" in last and "0.50/s" in last and "5:33:16 left" in last   # 9998 x 2 s
+    done = Progress(2, "campaign", out, enabled=True, clock=lambda: next(clock))
+    done.step(2)
+    assert out.getvalue().endswith("2/2 1.00/s in 0:00:02\n")
