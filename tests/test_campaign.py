@@ -2,11 +2,12 @@
 
 import io
 import itertools
+from concurrent.futures import Future
 
 import numpy as np
 import pytest
 
-from jssa.campaign import CampaignConfig, episode, run_campaign
+from jssa.campaign import CampaignConfig, as_finished, episode, person_phase, run_campaign
 from jssa.experiments import Progress
 from jssa.scenario import load_scenario
 from jssa.simulation import run_scenario
@@ -74,6 +75,50 @@ def test_a_failure_of_the_all_pairs_campaign_replays_with_all_pairs_from_its_fil
     assert replay.metrics["min_distance"] == row["min_distance"]
     single = run_scenario(sc, "jssa", constraints="single")
     assert not np.array_equal(single.log.u, replay.log.u)  # the file's constraints are what the replay used
+
+
+def test_the_summary_counts_who_moved_into_whom_and_whether_a_stop_could_have_avoided_it():
+    cfg = CampaignConfig(episodes=3, seed=0)
+    result = run_campaign(cfg, ["none"], workers=1, out_dir=None, progress=False)
+    rows = {r["episode"]: r for r in result["episodes"]}
+    # 0: the pick-and-place loop drives into the person (a stop 0.25 s before would have kept
+    # d_min); 1: the person passes; 2: the person walks into the arm at rest (no stop helps)
+    assert [(rows[i]["cause"], rows[i]["unavoidable"]) for i in range(3)] == [("robot", False), (None, None), ("human", True)]
+    for r in rows.values():
+        assert (r["cause"] == "robot") == (r["robot_caused_violation_ticks"] > 0)
+        assert (r["cause"] == "human") == (r["robot_caused_violation_ticks"] == 0 < r["human_caused_violation_ticks"])
+    s = result["summary"]["none"]
+    assert (s["robot_caused_episodes"], s["human_caused_episodes"], s["unavoidable_episodes"]) == (1, 1, 1)
+    assert s["robot_caused_episode_ids"] == [0] and s["human_caused_episode_ids"] == [2]
+    why = rows[2]["why"]
+    assert s["human_caused_causes"]["2"].startswith(person_phase(episode(2, cfg), why["t"]) + ": ")
+    assert "no stop" in s["human_caused_causes"]["2"]
+
+
+def test_local_processes_return_every_episode_as_one_process_does():
+    cfg = CampaignConfig(episodes=2, seed=0)
+    one = run_campaign(cfg, ["none"], workers=1, out_dir=None, progress=False)
+    two = run_campaign(cfg, ["none"], workers=2, out_dir=None, progress=False)
+    key = lambda r: (r["episode"], r["min_person_distance"], r["cause"], r["unavoidable"])  # noqa: E731
+    assert list(map(key, two["episodes"])) == list(map(key, one["episodes"]))
+
+
+def test_a_long_campaign_keeps_only_a_few_runs_queued_and_returns_every_one():
+    class Pool:
+        submitted = 0
+
+        def submit(self, fn, job):
+            self.submitted += 1
+            f = Future()
+            f.set_result(fn(job))
+            return f
+
+    pool = Pool()
+    results = []
+    for r in as_finished(pool, lambda j: j * j, range(10_000), in_flight=8):
+        results.append(r)
+        assert pool.submitted <= len(results) + 8
+    assert sorted(results) == [j * j for j in range(10_000)]
 
 
 def test_the_progress_bar_shows_done_of_total_the_rate_and_the_time_left():
