@@ -12,11 +12,13 @@ the distance, closing speed and safety index phi at the first violation, what th
 (walking in, turning, standing, reaching, leaving), and in the 0.5 s before: the ticks the filter
 acted, the ticks phi was positive while the filter let the nominal through, the ticks phi was <= 0
 ("safe" by the index) while the distance fell, how much larger the index's d-ddot was there than
-the measured one, the largest |u| / jerk bound, the switches of the critical pair. And whether any
-motion of the arm could have helped: the person's closest approach over the whole episode to the
-base capsule, which no joint moves (below d_min: no filter can keep d >= d_min), and to the whole
-arm held in the best of a grid of static retreat postures (J1 every 15 deg, five foldings): with
-foresight, the arm could have gone there from the start.
+the measured one, the largest |u| / jerk bound, the switches of the critical pair. Who moved
+into whom: the ticks below d_min the arm caused (it moved toward the person) and the person caused.
+And whether a stop could have helped, judged as the campaign judges it
+(`jssa.metrics.stop_counterfactual`): from the state at every tick of the 1 s before the first
+violation, a time-optimal bounded-jerk stop, then rest, against the person's recorded motion to
+the end of the episode; unavoidable when none keeps d >= d_min, else how late the latest such
+stop starts.
 
 `--paper` replays with the paper's switching rule (credit all, rate fixed); `--credit`, `--rate`,
 `--kappa` set one part of it, `--constraints all` guards every nearby pair (jssa.multi): all of
@@ -33,87 +35,37 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from jssa.campaign import CampaignConfig, episode  # noqa: E402
+from jssa.campaign import HUMAN_PARTS, CampaignConfig, episode, first_violation  # noqa: E402
+from jssa.controller import HUMAN_CAUSED, ROBOT_CAUSED  # noqa: E402
 from jssa.dynamics import TAU  # noqa: E402
-from jssa.geometry import DistanceModel  # noqa: E402
-from jssa.human import HumanShape, human_capsules  # noqa: E402
+from jssa.human import HumanShape  # noqa: E402
+from jssa.metrics import person_segments, stop_counterfactual  # noqa: E402
 from jssa.multi import CONSTRAINTS  # noqa: E402
 from jssa.robot import RobotModel  # noqa: E402
 from jssa.safety import BOUND_CREDITS, BOUND_RATES, IndexParams  # noqa: E402
 from jssa.simulation import run_scenario  # noqa: E402
 
-HUMAN = {1: "head", 2: "core body", 3: "right arm", 4: "left arm", 5: "right leg", 6: "left leg"}
 WINDOW_S = 0.5
-
-
-def phase(sc, t: float) -> str:
-    """What the human was doing at t (the campaign's path: walk, settle, pause, turn, leave)."""
-    t1, t2, t3, t4 = sc.path[1, 0], sc.path[2, 0], sc.path[3, 0], sc.path[4, 0]
-    if t < t1:
-        return "walking in"
-    if t < t2:
-        return "turning to face the arm"
-    if t < t3:
-        if sc.right_hand is None:
-            return "standing"
-        inner = sc.right_hand[(sc.right_hand[:, 0] > t2) & (sc.right_hand[:, 0] < t3), 0]
-        out_at, back_from = (inner[0], inner[1]) if inner.size >= 2 else (t2, t3)
-        if t < out_at:
-            return "standing, right hand reaching out"
-        if t < back_from:
-            return "standing, right hand held out"
-        return "standing, right hand withdrawing"
-    if t < t4:
-        return "turning away"
-    return "leaving"
-
-
-def retreat_postures(robot: RobotModel) -> list[np.ndarray]:
-    """Static postures to retreat to: J1 every 15 deg, each with five foldings of J2, J3, J5."""
-    lo, hi = robot.model.lowerPositionLimit, robot.model.upperPositionLimit
-    out = []
-    for j1 in np.arange(-165, 166, 15):
-        for j2, j3, j5 in ((-40, 60, -90), (-30, 100, 0), (0, 0, -90), (-60, 90, -60), (20, 150, -100)):
-            out.append(np.clip(np.radians([j1, j2, j3, 0, j5, 0]), lo, hi))
-    return out
-
-
-def reachable_clearance(sc, robot: RobotModel, dt: float = 0.02) -> tuple[float, float]:
-    """(closest approach of the person to the base capsule, the person's closest approach to the
-    arm held in the best static retreat posture) over the whole episode (m), every dt seconds."""
-    shape = HumanShape()
-    dm = DistanceModel(robot, shape.radii)
-    postures = retreat_postures(robot)
-    base_pairs = [k for k, (ri, *_) in enumerate(dm.pair_info) if ri == 0]
-    best = np.full(len(postures), np.inf)
-    base = np.inf
-    for t in np.arange(0.0, sc.duration, dt):
-        dm.set_human(human_capsules(sc.human_pose(t), shape))
-        for i, q in enumerate(postures):
-            robot.forward(q)
-            pin.updateGeometryPlacements(robot.model, robot.data, dm.geom_model, dm.geom_data)
-            pin.computeDistances(dm.geom_model, dm.geom_data)
-            res = dm.geom_data.distanceResults
-            best[i] = min(best[i], min(r.min_distance for r in res))
-            if i == 0:
-                base = min(base, min(res[k].min_distance for k in base_pairs))
-    return float(base), float(best.max())
 
 
 def analyse(index: int, cfg: CampaignConfig, algo: str, params: IndexParams, robot: RobotModel,
             constraints: str = "single") -> dict:
     sc = episode(index, cfg)
-    res = run_scenario(sc, algo, params, robot=robot, constraints=constraints)
+    paper = {"paper": True} if cfg.paper else {}     # a campaign of the paper's filter
+    res = run_scenario(sc, algo, params, robot=robot, constraints=constraints, **paper)
     log, lim = res.log, robot.limits
-    below = np.flatnonzero(log.d < cfg.d_min)
+    below = np.flatnonzero(log.d_person < cfg.d_min)
     if below.size == 0:
-        return {"episode": index, "task": sc.task, "fails": False, "min_distance": float(log.d.min())}
-    base, retreat = reachable_clearance(sc, robot)
+        return {"episode": index, "task": sc.task, "fails": False, "min_distance": float(log.d_person.min())}
+    shape = HumanShape()
+    humans = person_segments(sc, len(log.t), TAU, shape)
+    radii = np.tile(shape.radii, sc.people)
+    first = first_violation(sc, log, robot, humans, radii, cfg.d_min)
+    stop = stop_counterfactual(log, robot, humans, radii, cfg.d_min, TAU)
     k = int(below[0])
     w = slice(max(0, k - int(round(WINDOW_S / TAU))), k + 1)
     pair = log.robot_link[w] * 100 + log.agent_id[w]
@@ -127,8 +79,8 @@ def analyse(index: int, cfg: CampaignConfig, algo: str, params: IndexParams, rob
     measured = np.gradient(log.d_dot[w], TAU)
     fooled = (log.phi[w] <= 0) & (log.d_dot[w] < 0) & ~log.active[w]
     excess = (log.d_ddot[w] - measured)[fooled & same]
-    if base < cfg.d_min:
-        why = "unavoidable: the person reaches the fixed base"
+    if stop.unavoidable:
+        why = "unavoidable: no stop keeps d_min"
     elif phi_pos_idle >= 0.5 * n:
         why = "phi > 0, filter idle"
     elif int(fooled.sum()) >= 0.5 * n:
@@ -139,17 +91,19 @@ def analyse(index: int, cfg: CampaignConfig, algo: str, params: IndexParams, rob
         why = "mixed"
     return {
         "episode": index, "task": sc.task, "hand": sc.right_hand is not None, "fails": True,
-        "t": float(log.t[k]), "robot_link": int(log.robot_link[k]), "human": HUMAN.get(int(log.agent_id[k]), "obstacle"),
-        "human_doing": phase(sc, float(log.t[k])),
-        "d": float(log.d[k]), "closing_speed": float(-log.d_dot[k]), "phi": float(log.phi[k]),
-        "min_distance": float(log.d.min()), "ticks_below_d_min": int(below.size),
+        "t": first["t"], "robot_link": first["robot_link"], "human": HUMAN_PARTS[first["human_link"] % 10],
+        "human_doing": first["person"],
+        "d": float(log.d_person[k]), "closing_speed": float(-log.d_dot[k]), "phi": float(log.phi[k]),
+        "min_distance": float(log.d_person.min()), "ticks_below_d_min": int(below.size),
+        "robot_caused_ticks": int(np.sum(log.violation == ROBOT_CAUSED)),
+        "human_caused_ticks": int(np.sum(log.violation == HUMAN_CAUSED)),
         "ticks_in_window": n, "active_ticks": active, "phi_positive_idle_ticks": phi_pos_idle,
         "max_jerk_ratio": float(jerk.max()), "pair_switches": int(np.sum(np.diff(pair) != 0)),
         "max_speed_ratio": float(np.max(np.abs(log.dq[w]) / lim.velocity)),
         "infeasible_ticks": int(np.sum(log.infeasible[w])),
         "phi_nonpositive_closing_ticks": int(fooled.sum()),
         "index_d_ddot_excess": float(np.median(excess)) if excess.size else None,
-        "base_clearance": base, "retreat_clearance": retreat, "why": why,
+        "unavoidable": stop.unavoidable, "latest_avoiding_stop_s": stop.latest_avoiding_stop_s, "why": why,
     }
 
 
@@ -188,18 +142,19 @@ def main(argv: list[str] | None = None) -> int:
           f"{constraints})" + (f"; changed from the campaign's: {replay}" if replay else ""))
     print("| episode | task | t (s) | link - human part | human | d (m) | closing (m/s) | min d (m) | "
           "filter acted / phi>0 idle / phi<=0 closing (of ticks in 0.5 s) | index d-ddot excess (m/s^2) | "
-          "max jerk ratio | pair switches | base / retreat clearance (m) | why |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "max jerk ratio | pair switches | ticks < d_min robot- / human-caused | latest stop that avoids it (s before) | why |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         if not r["fails"]:
-            print(f"| {r['episode']} | {r['task']} | - | - | - | - | - | {r['min_distance']:.3f} | no violation | | | | | |")
+            print(f"| {r['episode']} | {r['task']} | - | - | - | - | - | {r['min_distance']:.3f} | no violation | | | | | | |")
             continue
         excess = "-" if r["index_d_ddot_excess"] is None else f"{r['index_d_ddot_excess']:+.2f}"
         print(f"| {r['episode']} | {r['task']}{' + hand' if r['hand'] else ''} | {r['t']:.2f} | {r['robot_link']} - "
               f"{r['human']} | {r['human_doing']} | {r['d']:.3f} | {r['closing_speed']:.2f} | {r['min_distance']:.3f} | "
               f"{r['active_ticks']} / {r['phi_positive_idle_ticks']} / {r['phi_nonpositive_closing_ticks']} "
               f"(of {r['ticks_in_window']}) | {excess} | {r['max_jerk_ratio']:.2f} | {r['pair_switches']} | "
-              f"{r['base_clearance']:.3f} / {r['retreat_clearance']:.3f} | {r['why']} |")
+              f"{r['robot_caused_ticks']} / {r['human_caused_ticks']} | "
+              f"{'none' if r['unavoidable'] else format(r['latest_avoiding_stop_s'], '.3f')} | {r['why']} |")
     still = [r for r in rows if r["fails"]]
     kinds: dict[str, int] = {}
     for r in still:
