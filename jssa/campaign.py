@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .braking import capsule_clearance
+from .geometry import capsule_clearance
 from .dynamics import TAU
 from .experiments import Progress
 from .human import HumanShape
@@ -152,9 +152,8 @@ def _run_episode(args) -> dict:
     sc = episode(index, cfg)
     params = cfg.index_params()
     robot = RobotModel()
-    paper = {"paper": True} if cfg.paper else {}     # (run_scenario without `paper` runs today's filter)
     t0 = time.perf_counter()
-    res = run_scenario(sc, algo, params, robot=robot, constraints=cfg.constraints, **paper)
+    res = run_scenario(sc, algo, params, robot=robot, constraints=cfg.constraints, paper=cfg.paper)
     m, log = res.metrics, res.log
     failed = m["violation_ticks"] > 0
     why = unavoidable = path = None
@@ -168,6 +167,8 @@ def _run_episode(args) -> dict:
         why["latest_avoiding_stop_s"] = stop.latest_avoiding_stop_s
     if failed and out_dir:
         sc.safety = {"algorithm": algo, "d_min": cfg.d_min}
+        if cfg.paper:
+            sc.safety["paper"] = True
         if algo == "jssa" and cfg.constraints != "single":
             sc.safety["constraints"] = cfg.constraints
         path = Path(out_dir) / f"{sc.name}-{algo}.toml"

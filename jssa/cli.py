@@ -135,7 +135,7 @@ def _campaign(args) -> int:
         print("jssa: error: --episodes must be >= 1 and --vmax > 0", file=sys.stderr)
         return EXIT_USAGE
     cfg = CampaignConfig(episodes=args.episodes, seed=args.seed, v_max=args.vmax, d_min=args.dmin,
-                         constraints=args.constraints)
+                         constraints=args.constraints, paper=args.paper)
     try:
         result = run_campaign(cfg, args.algos, workers=args.workers, out_dir=args.out, dask_address=args.dask)
     except RuntimeError as e:
@@ -272,7 +272,9 @@ def build_parser() -> argparse.ArgumentParser:
     ca.add_argument("--vmax", type=float, default=1.0, help="fastest walk in m/s (ISO 13855: 1.6)")
     ca.add_argument("--dmin", type=float, default=0.05)
     ca.add_argument("--constraints", choices=CONSTRAINTS, default="single",
-                    help="jssa: the critical pair only (the paper) or a QP row for every pair nearby")
+                    help="with --paper, jssa: the critical pair only (the paper) or a QP row for every pair nearby")
+    ca.add_argument("--paper", action="store_true",
+                    help="jssa is the paper's filter exactly (default: the guard: every meaningful pair, the shield)")
     ca.add_argument("--out", default="recordings/campaign", help="where failing episodes are written as scenarios")
     ca.add_argument("--dask", metavar="ADDRESS", default=None, help="run on an existing Dask cluster (tcp://host:8786)")
     ca.add_argument("--json", metavar="PATH", default=None)

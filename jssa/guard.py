@@ -135,7 +135,7 @@ class GuardFilter(JSSAFilter):
         g = self.guard
         self._fixture_w = np.array([1.0, g.fixture_lambda1, g.fixture_lambda2])
         self._capsule_index = np.array([c.id for c in robot.capsules])  # capsule index -> link id
-        self._hand_w = np.array([0.0, -1.0, -g.hand_lambda])
+        self._hand_w = np.array([0.0, 1.0, g.hand_lambda])
 
     def fixture_pairs(self, distance: DistanceModel, human_segments: np.ndarray,
                       human_velocity: np.ndarray) -> list[CriticalPair]:

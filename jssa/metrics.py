@@ -133,11 +133,11 @@ def person_segments(scenario: "Scenario", ticks: int, tau: float, shape: "HumanS
 def closest_approach(robot_segments: np.ndarray, robot_radii: np.ndarray, human_segments: np.ndarray,
                      human_radii: np.ndarray) -> float:
     """The smallest surface distance of any robot x human capsule pair at any sample (m; inf for
-    no samples): the minimum of `jssa.braking.capsule_clearance` (leading shapes broadcast), the
+    no samples): the minimum of `jssa.geometry.capsule_clearance` (leading shapes broadcast), the
     exact distance computed only for the pairs that could be the closest. A pair's distance lies
     between g - h_r - h_h and g, with g the distance of the axis midpoints less the radii and h
     the half-lengths, so only a pair whose lower end is at most the smallest g can hold it."""
-    from .braking import segment_distances
+    from .geometry import segment_distances
 
     R, H = robot_segments[..., :, None, :, :], human_segments[..., None, :, :, :]
     shape = np.broadcast_shapes(R.shape, H.shape)

@@ -3,7 +3,7 @@ avoided a violation."""
 
 import numpy as np
 
-from jssa.braking import capsule_clearance
+from jssa.geometry import capsule_clearance
 from jssa.controller import HUMAN_CAUSED, ROBOT_CAUSED
 from jssa.dynamics import TAU
 from jssa.human import HumanPose, human_capsules
