@@ -27,6 +27,7 @@ from jssa.controller import Controller
 from jssa.human import HumanShape
 from jssa.robot import RobotModel
 from jssa.multi import CONSTRAINTS
+from jssa.guard import default_params
 from jssa.safety import IndexParams, InvalidParameter
 from jssa.scenario import Scenario, ScenarioError
 
@@ -96,8 +97,9 @@ class DemoApp:
         self.robot = self.robot_spec.load()  # for display and rerun; each controller has its own
         scenario = load_cell(cfg.scenario, self.robot_spec, self.robot) if cfg.scenario else default_scenario()
         self._check_people(scenario)
-        algo_override, params = safety_params(scenario, IndexParams())
+        algo_override = scenario.safety.get("algorithm")
         self.algorithm = algo_override or cfg.algorithm
+        _, params = safety_params(scenario, default_params(self.algorithm, cfg.paper or scenario.safety.get("paper", False)))
         self.params = params
         # what jssa guards (checked by argparse, the scenario's parser and the controller)
         self.paper = cfg.paper

@@ -125,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     failing = data["summary"][args.algo]["failing_episodes"]
     if args.episodes:
         failing = [int(e) for e in args.episodes.split(",")]
-    params = cfg.index_params()
+    params = cfg.index_params(args.algo)
     changes = {}
     if args.paper:
         changes.update(credit="all", rate="fixed")

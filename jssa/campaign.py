@@ -27,6 +27,7 @@ from .experiments import Progress
 from .human import HumanShape
 from .metrics import STOP_WINDOW_S, person_segments, stop_counterfactual
 from .robot import RobotModel
+from .guard import default_params
 from .safety import IndexParams
 from .scenario import Scenario, dump_scenario, load_scenario
 
@@ -43,9 +44,10 @@ class CampaignConfig:
     constraints: str = "single"  # jssa: the critical pair only (the paper) | all: every pair nearby
     paper: bool = False         # the paper's filter exactly (run_scenario's `paper`)
 
-    def index_params(self) -> IndexParams:
-        """The parameters every episode runs with: the defaults, d_min from the campaign."""
-        return IndexParams(d_min=self.d_min)
+    def index_params(self, algorithm: str = "jssa") -> IndexParams:
+        """The parameters an algorithm's episodes run with: its defaults (`default_params`),
+        d_min from the campaign."""
+        return dataclasses.replace(default_params(algorithm, self.paper), d_min=self.d_min)
 
 
 def episode(index: int, cfg: CampaignConfig) -> Scenario:
@@ -150,7 +152,7 @@ def _run_episode(args) -> dict:
     from .simulation import run_scenario
 
     sc = episode(index, cfg)
-    params = cfg.index_params()
+    params = cfg.index_params(algo)
     robot = RobotModel()
     t0 = time.perf_counter()
     res = run_scenario(sc, algo, params, robot=robot, constraints=cfg.constraints, paper=cfg.paper)
@@ -245,7 +247,7 @@ def run_campaign(cfg: CampaignConfig, algos=("jssa", "ssa", "none"), workers: in
             rows.append(row)
             bar.step()
     rows.sort(key=lambda r: (r["algorithm"], r["episode"]))
-    return {"config": cfg.__dict__, "index_params": dataclasses.asdict(cfg.index_params()),
+    return {"config": cfg.__dict__, "index_params": {a: dataclasses.asdict(cfg.index_params(a)) for a in algos},
             "episodes": rows, "summary": summarise(rows, algos)}
 
 

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .safety import BOUND_CREDITS, BOUND_RATES, IndexParams, InvalidParameter
+from .guard import default_params
 from .multi import CONSTRAINTS
 from .scenario import ALGORITHMS, ScenarioError, load_scenario
 
@@ -44,14 +45,15 @@ def _run(args) -> int:
     sc = load_scenario(args.scenario, None if robot is None else
                        (np.degrees(robot.limits.lower), np.degrees(robot.limits.upper)))
     algo = args.algo or sc.safety.get("algorithm", "jssa")
-    params = sc.index_params(d_min=args.dmin, lambda1=args.lambda1, lambda2=args.lambda2, eta=args.eta,
+    paper = args.paper or sc.safety.get("paper", False)
+    params = sc.index_params(default_params(algo, paper), d_min=args.dmin, lambda1=args.lambda1, lambda2=args.lambda2, eta=args.eta,
                              kappa=args.kappa, credit=args.credit, rate=args.rate)
     from .simulation import run_scenario
 
     result = run_scenario(sc, algo, params, record=args.record, constraints=args.constraints, robot=robot,
-                          paper=args.paper or None, human_velocity_clip=args.human_velocity_clip)
+                          paper=paper, human_velocity_clip=args.human_velocity_clip)
     m = result.metrics
-    print(f"{sc.name}: {algo} (lambda1 = {params.lambda1:g}, lambda2 = {params.lambda2:g}, "
+    print(f"{sc.name}: {algo}{' (the paper)' if paper else ''} (lambda1 = {params.lambda1:g}, lambda2 = {params.lambda2:g}, "
           f"d_min = {params.d_min:g} m), {sc.duration:g} s simulated in {result.wall_time_s:.2f} s "
           f"({m['realtime_factor']:.0f}x real time)")
     from .metrics import format_table
@@ -99,11 +101,11 @@ def _sweep(args) -> int:
 
 
 def _compare(args) -> int:
-    from .experiments import compare, compare_markdown, profile_figure
+    from .experiments import algorithm_params, compare, compare_markdown, profile_figure
 
     load_scenario(args.scenario)
-    params = IndexParams(d_min=args.dmin, lambda1=args.lambda1, lambda2=args.lambda2)
-    runs = compare(args.scenario, args.algos, params, workers=args.workers, paper=args.paper or None,
+    given = {k: v for k, v in (("d_min", args.dmin), ("lambda1", args.lambda1), ("lambda2", args.lambda2)) if v is not None}
+    runs = compare(args.scenario, args.algos, given, workers=args.workers, paper=args.paper or None,
                    human_velocity_clip=args.human_velocity_clip)
     _emit(args, compare_markdown(runs), runs, "runs")
     if args.png:
@@ -114,7 +116,7 @@ def _compare(args) -> int:
             return EXIT_USAGE
         name = Path(args.scenario).stem
         for algo in args.algos:
-            p = IndexParams(d_min=args.dmin, lambda1=args.lambda1, lambda2=0.0 if algo == "ssa" else args.lambda2)
+            p = algorithm_params(algo, given, args.paper)
             print(f"figure: {profile_figure(args.scenario, algo, p, Path(args.png) / f'{name}-{algo}.png', args.paper or None)}")
     return 0
 
@@ -211,8 +213,8 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run a scenario file faster than real time and print its metrics")
     run.add_argument("scenario", help="a scenario .toml file, or the name of a shipped one (approach_retreat, pick_place, handover)")
     run.add_argument("--algo", choices=ALGORITHMS, default=None, help="safety filter (default: the scenario's, else jssa)")
-    run.add_argument("--lambda1", type=float, default=None, help="lambda1 of the index (6) (default 3)")
-    run.add_argument("--lambda2", type=float, default=None, help="lambda2 of the index (6) (default 1)")
+    run.add_argument("--lambda1", type=float, default=None, help="lambda1 of the index (6) (default: jssa 1, --paper and the other filters 3)")
+    run.add_argument("--lambda2", type=float, default=None, help="lambda2 of the index (6) (default: jssa 0.25, --paper and the other filters 1)")
     run.add_argument("--dmin", type=float, default=None, help="safety margin d_min in m (default 0.05)")
     run.add_argument("--eta", type=float, default=None, help="required fall rate of phi while phi > 0 (default 0.5 /s)")
     run.add_argument("--kappa", type=float, default=None, help="relative fall rate of phi while phi > 0 (default 0 /s)")
@@ -247,9 +249,9 @@ def build_parser() -> argparse.ArgumentParser:
     cp = sub.add_parser("compare", help="JSSA vs SSA vs no filter on one scenario (Fig. 6 / Fig. 8)")
     cp.add_argument("scenario")
     cp.add_argument("--algos", nargs="+", choices=ALGORITHMS, default=list(ALGORITHMS))
-    cp.add_argument("--lambda1", type=float, default=3.0)
-    cp.add_argument("--lambda2", type=float, default=1.0)
-    cp.add_argument("--dmin", type=float, default=0.05)
+    cp.add_argument("--lambda1", type=float, default=None, help="default: the algorithm's (jssa 1, the paper and the others 3)")
+    cp.add_argument("--lambda2", type=float, default=None, help="default: the algorithm's (jssa 0.25, the paper 1; ssa 0)")
+    cp.add_argument("--dmin", type=float, default=None, help="safety margin in m (default 0.05)")
     cp.add_argument("--workers", type=int, default=None)
     cp.add_argument("--png", metavar="DIR", default=None, help="write each algorithm's profile as a PNG")
     cp.add_argument("--json", metavar="PATH", default=None)

@@ -318,9 +318,10 @@ class Controller:
         pair = self.distance.critical_pair(segments, vel, self._person_pairs if guarded else None)
         if guarded:
             bounds = admissible_jerk(self.ddq, self.robot.limits, tau, self.q, self.dq)
-            fixtures = self.filter.fixture_pairs(self.distance, segments, vel)
+            fixtures = self.filter.fixture_pairs(self.distance, segments, vel, self.dq, self.ddq)
             out = self.filter(self.q, self.dq, self.ddq, u_nom, pair, fixtures, segments, vel,
-                              self.distance.human_radii, self.distance.movable, bounds)
+                              self.distance.human_radii, self.distance.movable, bounds,
+                              self.distance.capsule_person_distances())
         elif getattr(self.filter, "wants_all_pairs", False):
             others = self.filter.candidate_pairs(self.distance, segments, vel, self.config.activation)
             out = self.filter(self.q, self.dq, self.ddq, u_nom, pair, others)
@@ -373,8 +374,7 @@ class Controller:
         they stand) than d_min + plan_margin, or than the arm is now if it is closer already."""
         need = self.config.params.d_min + self.config.guard.plan_margin
         now = float(self.distance.person_distances()[self.distance.movable_pair].min())
-        hand = self.filter.receiving_hand
-        goal_row = None if hand is None else human_index(hand)
+        goal_row = human_index(receiving_hand_id()) if self.task.name == "handover" else None
         return self.shield.plan_clearance(self.state, plan.jerks, segments, goal_row=goal_row) >= min(need, now - 1e-3)
 
     def _who_moved(self, segments: np.ndarray, vel: np.ndarray) -> tuple[float, int]:

@@ -3,6 +3,8 @@ algorithm comparison of Fig. 6 / Fig. 8, with tables (Markdown) and figures (PNG
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 import os
 import sys
@@ -13,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .metrics import TABLE_I_KEYS
+from .guard import default_params
 from .safety import IndexParams, check_lambdas
 
 PAPER_TABLE_I = {  # (lambda1, lambda2) -> the paper's entry (Table I)
@@ -106,13 +109,22 @@ def sweep(scenario_path: str, lambda1s, lambda2s, d_min: float = 0.05, workers: 
     return _parallel(jobs, "sweep", workers, progress)
 
 
-def compare(scenario_path: str, algos, params: IndexParams | None = None, workers: int | None = None,
+def algorithm_params(algorithm: str, given: dict | None = None, paper: bool | None = False) -> IndexParams:
+    """The index parameters of one algorithm in a comparison: `given` (d_min, lambda1, lambda2)
+    over its defaults (`jssa.guard.default_params`); ssa has no lambda2."""
+    p = dataclasses.replace(default_params(algorithm, bool(paper)), **(given or {}))
+    return dataclasses.replace(p, lambda2=0.0) if algorithm == "ssa" else p
+
+
+def compare(scenario_path: str, algos, given: dict | None = None, workers: int | None = None,
             progress: bool | None = None, paper: bool | None = None, human_velocity_clip: float | None = None) -> list[dict]:
-    """One run per algorithm on the same scenario (the paper's JSSA vs SSA). `paper`,
-    `human_velocity_clip`: as in `run_scenario`."""
-    p = params or IndexParams()
+    """One run per algorithm on the same scenario (the paper's JSSA vs SSA), each with
+    `algorithm_params`. `paper`, `human_velocity_clip`: as in `run_scenario`."""
     options = dict(paper=paper, human_velocity_clip=human_velocity_clip)
-    jobs = [(str(scenario_path), a, p.lambda1, 0.0 if a == "ssa" else p.lambda2, p.d_min, options) for a in algos]
+    jobs = []
+    for a in algos:
+        p = algorithm_params(a, given, paper)
+        jobs.append((str(scenario_path), a, p.lambda1, p.lambda2, p.d_min, options))
     return _parallel(jobs, "compare", workers, progress)
 
 

@@ -236,6 +236,8 @@ class DistanceModel:
         self.geom_model = gm
         self.geom_data = gm.createData()
         self._closest = 0
+        self._distances: np.ndarray | None = None
+        self._person_distances: np.ndarray | None = None
         self._human_objects = [gm.geometryObjects[g] for g in self.human_geoms]  # references
         self._human_cache = np.full((len(self.human_geoms), 2, 3), np.nan)
         self._human_axes = np.full((len(self.human_geoms), 3), np.nan)
@@ -287,19 +289,33 @@ class DistanceModel:
         self.set_human(human_segments)
         pin.updateGeometryPlacements(robot.model, robot.data, self.geom_model, self.geom_data)
         k = pin.computeDistances(self.geom_model, self.geom_data)
+        self._distances = self._person_distances = None
         if among is not None:
             k = int(np.argmin(np.where(among, self.distances(), np.inf)))
         self._closest = k
         return self._pair(k, human_segments, human_velocity)
 
     def distances(self) -> np.ndarray:
-        """The surface distance of every pair (m), from the last `critical_pair` call."""
-        return np.array([r.min_distance for r in self.geom_data.distanceResults])
+        """The surface distance of every pair (m), from the last `critical_pair` call (read once
+        per call; do not change the array)."""
+        if self._distances is None:
+            self._distances = np.array([r.min_distance for r in self.geom_data.distanceResults])
+        return self._distances
 
     def person_distances(self) -> np.ndarray:
         """The surface distance of every robot x person pair (m, inf for the fixture pairs), from
         the last `critical_pair` call."""
-        return np.where(self.person_pair, self.distances(), np.inf)
+        if self._person_distances is None:
+            self._person_distances = np.where(self.person_pair, self.distances(), np.inf)
+        return self._person_distances
+
+    def capsule_person_distances(self) -> np.ndarray:
+        """Per robot capsule, the distance to its closest person capsule (m), from the last
+        `critical_pair` call."""
+        d = self.person_distances()
+        out = np.full(len(self.robot_geoms), np.inf)
+        np.minimum.at(out, self.pair_robot, d)
+        return out
 
     def pair(self, k: int, human_segments: np.ndarray, human_velocity: np.ndarray) -> CriticalPair:
         """The CriticalPair of pair k of the last `critical_pair` call."""

@@ -38,6 +38,20 @@ from .safety import (
 )
 
 
+GUARD_INDEX = IndexParams(lambda1=1.0, lambda2=0.25)
+"""The default guard's index (6): lambda1 = 1 s, lambda2 = 0.25 s^2 (a double root at -2). The
+braking shield holds the arm to what it can still stop from, so the index only shapes the
+evasion; the paper's lambda1 = 3 s starts fleeing a 1 m/s walker 1.7 m away and halves the work
+done in the safety campaign (docs/safety.md). Sampled condition (7): 8.8 % of boundary states
+without a helpful jerk, against 12.5 % for the paper's (3, 1)."""
+
+
+def default_params(algorithm: str, paper: bool = False) -> IndexParams:
+    """The index parameters a run uses when none are given: the guard's for jssa without
+    `paper`, the paper's (IndexParams()) otherwise."""
+    return GUARD_INDEX if algorithm == "jssa" and not paper else IndexParams()
+
+
 @dataclass(frozen=True)
 class GuardParams:
     """What the default guard adds to the index parameters (m, s, m/s)."""
@@ -135,42 +149,57 @@ class GuardFilter(JSSAFilter):
         g = self.guard
         self._fixture_w = np.array([1.0, g.fixture_lambda1, g.fixture_lambda2])
         self._capsule_index = np.array([c.id for c in robot.capsules])  # capsule index -> link id
+        self._reach_jerk = float(robot.reach @ robot.limits.jerk)
+        self._fixtures = None
         self._hand_w = np.array([0.0, 1.0, g.hand_lambda])
 
-    def fixture_pairs(self, distance: DistanceModel, human_segments: np.ndarray,
-                      human_velocity: np.ndarray) -> list[CriticalPair]:
+    def fixture_pairs(self, distance: DistanceModel, human_segments: np.ndarray, human_velocity: np.ndarray,
+                      dq: np.ndarray, ddq: np.ndarray) -> list[CriticalPair]:
         """The fixture pairs of movable robot capsules that need a row, from the distances of the
         last `critical_pair` call: closer than `fixture_activation`, or whose fixture index may be
-        non-negative (psi <= d_f - d + l1 v_M + l2 a_M, the capsule's largest point speed and
-        acceleration)."""
+        non-negative: psi <= d_f - d + l1 V + l2 A with the bounds V, A of the arm's point speed
+        and acceleration at joint velocity dq and acceleration ddq (`motion_bounds`)."""
         g = self.guard
-        fixture = ~distance.person_pair & distance.movable_pair
+        fixture = self._fixture_mask(distance)
         if not fixture.any():
             return []
         d = distance.distances()
-        v_robot, a_robot = self.robot.capsule_motion_bounds()
-        ri = distance.pair_robot
-        psi_max = g.fixture_d_min - d + g.fixture_lambda1 * v_robot[ri] + g.fixture_lambda2 * a_robot[ri]
-        keep = fixture & ((d < g.fixture_activation) | (psi_max >= 0.0))
+        V, A, _ = self.motion_bounds(dq, ddq)
+        keep = fixture & ((d < g.fixture_activation) | (g.fixture_d_min - d + g.fixture_lambda1 * V + g.fixture_lambda2 * A >= 0.0))
         return [distance.pair(k, human_segments, human_velocity) for k in np.flatnonzero(keep).tolist()]
 
-    def people_far(self, d0: float, dq: np.ndarray, ddq: np.ndarray, human_velocity: np.ndarray) -> bool:
-        """Whether no person pair can need a row: the closest movable one is beyond `activation`
-        and even the fastest arm point and person cannot make phi (plus one tick's rise) reach
-        zero. With reach r_j per joint, the arm's points move at most V = r'|dq|, accelerate at
-        most A = r'|ddq| + r'|dq| (sum |dq|) and jerk at most r' jmax + 3 r'|ddq| sum|dq| +
-        r'|dq| (sum |dq|)^2 (the rigid-body terms bounded joint by joint); with the people's
-        largest point speed v_H, phi <= d_min^2 - d^2 + lambda1 (V + v_H) + lambda2 A."""
-        p, g, tau = self.params, self.guard, self.tau
-        if d0 < g.activation:
-            return False
+    def _fixture_mask(self, distance: DistanceModel) -> np.ndarray:
+        if self._fixtures is None or self._fixtures[0] is not distance:
+            self._fixtures = (distance, ~distance.person_pair & distance.movable_pair)
+        return self._fixtures[1]
+
+    def motion_bounds(self, dq: np.ndarray, ddq: np.ndarray) -> tuple[float, float, float]:
+        """Upper bounds of any capsule point's speed V (m/s), classic acceleration A (m/s^2) and
+        jerk J (m/s^3, at any admissible joint jerk), from the joints' reach r (`RobotModel.reach`):
+        V = r'|dq|, A = r'|ddq| + r'|dq| sum|dq|, J = r' jmax + 3 r'|ddq| sum|dq| +
+        r'|dq| (sum|dq|)^2 (the rigid-body terms bounded joint by joint)."""
         r = self.robot.reach
-        w, al = float(np.abs(dq).sum()), float(np.abs(ddq).sum())
-        V = float(r @ np.abs(dq)) + math.sqrt(float(np.vecdot(human_velocity, human_velocity).max()))
-        A = float(r @ np.abs(ddq)) + float(r @ np.abs(dq)) * w
-        J = float(r @ self.robot.limits.jerk) + 3.0 * float(r @ np.abs(ddq)) * w + float(r @ np.abs(dq)) * w * w
-        rise = tau * (2.0 * (d0 + 3.0) * V + p.lambda1 * A + p.lambda2 * J)
-        return p.d_min * p.d_min - d0 * d0 + p.lambda1 * V + p.lambda2 * A + rise < 0.0
+        adq, addq = np.abs(dq), np.abs(ddq)
+        w = float(adq.sum())
+        rv, ra = float(r @ adq), float(r @ addq)
+        return rv, ra + rv * w, self._reach_jerk + 3.0 * ra * w + rv * w * w
+
+    def reach_limit(self, dq: np.ndarray, ddq: np.ndarray, human_velocity: np.ndarray) -> float:
+        """The distance (m) beyond which no person pair can need a row this tick: beyond
+        `activation`, and where even the fastest arm point and person cannot make phi, plus one
+        tick's rise, reach zero. With the arm's bounds V, A, J (`motion_bounds`) plus the people's
+        largest point speed in V, phi + rise <= d_min^2 - d^2 + lambda1 V + lambda2 A +
+        tau (2 (d + 3) V + lambda1 A + lambda2 J) (the rise's d bounded by d + 3 m), negative for
+        d > tau V + sqrt(tau^2 V^2 + C), C the terms without d."""
+        p, tau = self.params, self.tau
+        V, A, J = self.motion_bounds(dq, ddq)
+        V += math.sqrt(float(np.vecdot(human_velocity, human_velocity).max()))
+        C = p.d_min * p.d_min + p.lambda1 * V + p.lambda2 * A + tau * (6.0 * V + p.lambda1 * A + p.lambda2 * J)
+        return max(self.guard.activation, tau * V + math.sqrt(tau * tau * V * V + C))
+
+    def people_far(self, d0: float, dq: np.ndarray, ddq: np.ndarray, human_velocity: np.ndarray) -> bool:
+        """Whether a capsule whose closest person is d0 (m) away can need no row (`reach_limit`)."""
+        return d0 > self.reach_limit(dq, ddq, human_velocity)
 
     def fixture_row(self, q, dq, ddq, pair: CriticalPair) -> tuple[np.ndarray, float]:
         """The fixture's linear row: psi(x_{k+1}) <= its decay bound (`decay_bound`)."""
@@ -183,18 +212,23 @@ class GuardFilter(JSSAFilter):
 
     def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair, fixtures: list[CriticalPair],
                  human_segments: np.ndarray, human_velocity: np.ndarray, human_radii: np.ndarray,
-                 movable: np.ndarray, bounds: tuple[np.ndarray, np.ndarray]) -> FilterOutput:
+                 movable: np.ndarray, bounds: tuple[np.ndarray, np.ndarray],
+                 capsule_distances: np.ndarray) -> FilterOutput:
         """One QP over the rows of every person pair that is near or may reach phi >= 0 this
         tick, the receiving hand's speed caps and the `fixtures` rows. `pair`: the closest
         movable person pair (telemetry: its d, d-dot, d-ddot, phi). `active` when the rows
         changed the command (a clip to U alone is not a safety action). `bounds`: U, (lo, hi) of
-        `admissible_jerk` at this state (rad/s^3)."""
+        `admissible_jerk` at this state (rad/s^3); `capsule_distances`: per robot capsule, its
+        closest person (m)."""
         p, g, tau = self.params, self.guard, self.tau
         lo, hi = bounds
         u0 = np.minimum(np.maximum(u_nom, lo), hi)
-        if self.people_far(pair.distance, dq, ddq, human_velocity) and not fixtures:
+        # the capsules some person may need a row with (every other one is far: `people_far`)
+        limit = self.reach_limit(dq, ddq, human_velocity)
+        near = [c for c, d_c in enumerate(capsule_distances.tolist()) if movable[c] and d_c <= limit]
+        if not near and not fixtures:
             return FilterOutput(u0, False, False, pair.distance, 0.0, 0.0, -math.inf, 0.0, 0.0)
-        pp = person_pairs(self.robot, movable, q, dq, ddq, human_segments, human_velocity, human_radii, tau)
+        pp = person_pairs(self.robot, near, q, dq, ddq, human_segments, human_velocity, human_radii, tau)
         _, d, d_dot, d_ddot = batch_derivatives(pp.delta, pp.radius_sum)
         phi = p.d_min * p.d_min - d * d - p.lambda1 * d_dot - p.lambda2 * d_ddot
         # how far phi can rise in one tick: tau |phi-dot|, with the point's jerk at most |J| jmax
@@ -215,9 +249,9 @@ class GuardFilter(JSSAFilter):
             L, S = self.fixture_row(q, dq, ddq, f)
             Ls.append(L[None]), Ss.append([S]), ds.append([f.distance + 100.0])  # the people give way last
         # telemetry: the critical pair's own figures
-        c = int(np.flatnonzero((self._capsule_index[pp.robot] == pair.robot_link)
-                               & (pp.human == (human_index(pair.agent_id) if pair.agent_is_human else -1)))[0]) \
-            if pair.agent_is_human and len(pp.robot) else None
+        match = np.flatnonzero((self._capsule_index[pp.robot] == pair.robot_link)
+                               & (pp.human == (human_index(pair.agent_id) if pair.agent_is_human else -1)))
+        c = int(match[0]) if match.size else None
         out = dict(d=pair.distance, d_dot=float(d_dot[c]) if c is not None else 0.0,
                    d_ddot=float(d_ddot[c]) if c is not None else 0.0, phi=float(phi[c]) if c is not None else -math.inf)
         speeds = self._relative_speeds(pp.delta[c]) if c is not None else (0.0, 0.0)
@@ -258,34 +292,34 @@ class PersonPairs:
         return PersonPairs(*(getattr(self, f)[keep] for f in self.__dataclass_fields__))
 
 
-def person_pairs(robot, movable: np.ndarray, q, dq, ddq, human_segments: np.ndarray, human_velocity: np.ndarray,
+def person_pairs(robot, capsules, q, dq, ddq, human_segments: np.ndarray, human_velocity: np.ndarray,
                  human_radii: np.ndarray, tau: float) -> PersonPairs:
-    """Every movable robot capsule x human capsule pair (the state of the last `robot.prepare`).
+    """Every pair of the robot capsules `capsules` (indices, or a bool mask) with every human
+    capsule (the state of the last `robot.prepare`).
 
     The kinematics of a point of a rigid body (position, velocity, classic acceleration, Jacobian
     and jerk drift of (10)) are affine in the point, so those of the closest point M at s along a
     capsule's axis interpolate those of its two ends: two `point_kinematics` calls per capsule
     serve every pair. H's velocity interpolates its capsule's endpoint velocities likewise."""
-    caps = np.flatnonzero(movable)
-    ends = [[robot.point_kinematics(q, dq, ddq, robot.capsule_joint[c], e) for e in robot.capsule_in_joint[c]]
-            for c in caps.tolist()]
-    P = np.array([[k.p for k in e] for e in ends])            # (c, 2, 3)
-    V = np.array([[k.v for k in e] for e in ends])
-    A = np.array([[k.a for k in e] for e in ends])
-    Dr = np.array([[k.drift for k in e] for e in ends])
-    Jm = np.array([[k.J for k in e] for e in ends])           # (c, 2, 3, n)
+    caps = np.flatnonzero(capsules) if np.asarray(capsules).dtype == bool else np.asarray(capsules, dtype=int)
+    n = robot.nq
+    if len(caps) == 0:
+        z = np.zeros((0, 3))
+        return PersonPairs(caps, caps, z, z, np.zeros(0), z, np.zeros((0, 9)), np.zeros((0, 9)), np.zeros((0, 9, n)))
+    # per capsule end one row [p, v, a, drift, J (3 n)]: one interpolation serves them all
+    K = np.array([[np.concatenate((k.p, k.v, k.a, k.drift, k.J.ravel()))
+                   for k in (robot.point_kinematics(q, dq, ddq, robot.capsule_joint[c], e) for e in robot.capsule_in_joint[c])]
+                  for c in caps.tolist()])                    # (c, 2, 12 + 3 n)
     nc, nh = len(caps), len(human_segments)
-    s, t = segment_parameters(P[:, None, 0], P[:, None, 1], human_segments[None, :, 0], human_segments[None, :, 1])
-    s, t = s.ravel(), t.ravel()                               # (m,), pair (i, j) at i * nh + j
+    s, t = segment_parameters(K[:, None, 0, 0:3], K[:, None, 1, 0:3], human_segments[None, :, 0], human_segments[None, :, 1])
+    s, t = s.ravel()[:, None], t.ravel()[:, None]             # (m, 1), pair (i, j) at i * nh + j
     ci, hj = np.repeat(np.arange(nc), nh), np.tile(np.arange(nh), nc)
-
-    def lerp(X, i, w):
-        w = w.reshape(w.shape + (1,) * (X.ndim - 2))
-        return (1.0 - w) * X[i, 0] + w * X[i, 1]
-
-    M, v_M, a_M, drift, J = (lerp(X, ci, s) for X in (P, V, A, Dr, Jm))
-    H = lerp(human_segments, hj, t)
-    v_H = lerp(human_velocity, hj, t)
+    Km = (1.0 - s) * K[ci, 0] + s * K[ci, 1]
+    M, v_M, a_M, drift = Km[:, 0:3], Km[:, 3:6], Km[:, 6:9], Km[:, 9:12]
+    J = Km[:, 12:].reshape(-1, 3, n)
+    people = np.concatenate((human_segments, human_velocity), axis=2)   # (h, 2, 6): ends and their velocities
+    Hm = (1.0 - t) * people[hj, 0] + t * people[hj, 1]
+    H, v_H = Hm[:, 0:3], Hm[:, 3:6]
     dp, dv = M - H, v_M - v_H
     delta = np.concatenate([dp, dv, a_M], axis=1)
     t2, t3 = 0.5 * tau * tau, tau * tau * tau / 6.0

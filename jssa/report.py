@@ -41,9 +41,9 @@ def make_report(out: Path | str = "docs", feasibility_samples: int = 2000, worke
 
     cells = sweep(approach, lambdas, lambdas, workers=workers, progress=False, paper=True)
     results["table_i"] = cells
-    runs = compare(approach, ["jssa", "ssa", "none"], IndexParams(), workers=workers, progress=False, paper=True)
+    runs = compare(approach, ["jssa", "ssa", "none"], workers=workers, progress=False, paper=True)
     results["comparison"] = runs
-    ho = compare(handover, ["jssa", "none"], IndexParams(), workers=workers, progress=False, paper=True)
+    ho = compare(handover, ["jssa", "none"], workers=workers, progress=False, paper=True)
     results["handover"] = ho
     figures = {
         "approach_jssa": profile_figure(approach, "jssa", IndexParams(), fig / "approach_retreat-jssa.png", paper=True),

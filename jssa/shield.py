@@ -49,6 +49,7 @@ class BrakingShield:
         self.reach = robot.reach
         lim = robot.limits
         self.amax, self.jmax = lim.acceleration, lim.jerk
+        self.reach_list, self.amax_list, self.jmax_list = self.reach.tolist(), self.amax.tolist(), self.jmax.tolist()
         self.brakes = 0    # ticks on which the shield replaced the filter's command
 
     def segments(self, qs: np.ndarray) -> np.ndarray:
@@ -79,6 +80,24 @@ class BrakingShield:
             worst = min(worst, float(capsule_clearance(robot, self.robot_radii, moved, self.human_radii).min()))
         return worst
 
+    def reach_bound(self, dq: np.ndarray, ddq: np.ndarray, u: np.ndarray, v_human: float) -> float:
+        """How far (m) the arm's points and the people (`v_human`, m/s) can close in together
+        during the tick with jerk u and the brake after it, in plain floats: per joint, the speed
+        never exceeds v_peak = |v| + a^2 / (2 jmax) and the brake lasts at most
+        (|a| + 2 amax) / jmax + v_peak / amax (v, a after the tick)."""
+        tau = self.tau
+        t2 = 0.5 * tau * tau
+        travel = T = 0.0
+        for r, v0, a0, uj, A, J in zip(self.reach_list, dq.tolist(), ddq.tolist(), u.tolist(), self.amax_list,
+                                       self.jmax_list):
+            v = abs(v0 + tau * a0 + t2 * uj)
+            a = abs(a0 + tau * uj)
+            v_peak = v + a * a / (2.0 * J)
+            Tj = (a + 2.0 * A) / J + v_peak / A
+            travel += r * (v_peak * (Tj + tau))
+            T = max(T, Tj)
+        return travel + v_human * (T + tau)
+
     def brake_clearance(self, q, dq, ddq, human_segments, human_velocity, d_person: float, v_human: float) -> float:
         """The clearance along the brake from (q, dq, ddq); inf when it cannot come near
         d_min + margin: when `d_person` (the closest movable robot x person distance, m) exceeds
@@ -104,6 +123,8 @@ class BrakingShield:
         tau = self.tau
         need = self.d_min + self.margin
         v_human = math.sqrt(float(np.vecdot(human_velocity, human_velocity).max()))
+        if d_person - self.reach_bound(dq, ddq, u, v_human) > need:
+            return u, False
         kept = self.brake_clearance(*step_joints(q, dq, ddq, u, tau), human_segments, human_velocity, d_person, v_human)
         if kept >= need:
             return u, False

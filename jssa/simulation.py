@@ -11,7 +11,7 @@ import numpy as np
 
 from .controller import Controller, ControllerConfig, Tick
 from .dynamics import TAU
-from .guard import GuardParams
+from .guard import GuardParams, default_params
 from .metrics import run_metrics
 from .robot import RobotModel
 from .safety import IndexParams
@@ -93,15 +93,15 @@ def run_scenario(scenario: Scenario, algorithm: str = "jssa", params: IndexParam
                  paper: bool | None = None, human_velocity_clip: float | None = None,
                  guard: GuardParams | None = None) -> RunResult:
     """Run a scenario headless. Parameters not given (None) come from the scenario's [safety]
-    table, then from the defaults (`paper`: False, the default guard; `constraints`, which only
+    table, then from the defaults (`params`: `default_params`; `paper`: False, the default guard; `constraints`, which only
     the paper's filter reads: single, the critical pair; `human_velocity_clip`: none)."""
     robot = robot or RobotModel()
     s = scenario.safety
+    paper = s.get("paper", False) if paper is None else paper
     if params is None:
-        params = scenario.index_params()
+        params = scenario.index_params(default_params(algorithm, paper))
     host_delay = s.get("host_delay", 0.1) if host_delay is None else host_delay
     constraints = constraints or s.get("constraints", "single")
-    paper = s.get("paper", False) if paper is None else paper
     if human_velocity_clip is None:
         human_velocity_clip = s.get("human_velocity_clip")
     ctrl = controller_for(scenario, robot, algorithm, params, tau, host_delay, constraints, paper, human_velocity_clip,

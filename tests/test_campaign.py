@@ -54,9 +54,9 @@ def test_the_campaign_runs_on_a_dask_cluster_with_the_same_results(tmp_path):
     assert [r["min_distance"] for r in remote["episodes"]] == [r["min_distance"] for r in local["episodes"]]
 
 
-@pytest.mark.parametrize("constraints", ["single", "all"])
-def test_no_campaign_episode_puts_a_joint_beyond_its_range_or_speed(constraints):
-    cfg = CampaignConfig(episodes=4, seed=2, v_max=1.6, constraints=constraints)
+@pytest.mark.parametrize("paper,constraints", [(False, "single"), (True, "single"), (True, "all")])
+def test_no_campaign_episode_puts_a_joint_beyond_its_range_or_speed(paper, constraints):
+    cfg = CampaignConfig(episodes=4, seed=2, v_max=1.6, constraints=constraints, paper=paper)
     result = run_campaign(cfg, ["jssa"], workers=1, out_dir=None, progress=False)
     s = result["summary"]["jssa"]
     assert s["min_joint_range_margin_deg"] > 0.0
@@ -64,17 +64,19 @@ def test_no_campaign_episode_puts_a_joint_beyond_its_range_or_speed(constraints)
     assert all(r["min_joint_range_margin_deg"] > 0.0 for r in result["episodes"])
 
 
-def test_a_failure_of_the_all_pairs_campaign_replays_with_all_pairs_from_its_file(tmp_path):
-    cfg = CampaignConfig(episodes=1, seed=0, d_min=0.6, constraints="all")  # a margin no episode keeps
+def test_a_failure_of_the_papers_all_pairs_campaign_replays_with_all_pairs_from_its_file(tmp_path):
+    cfg = CampaignConfig(episodes=1, seed=0, d_min=0.6, constraints="all", paper=True)  # a margin no episode keeps
     result = run_campaign(cfg, ["jssa"], workers=1, out_dir=tmp_path, progress=False)
     row = result["episodes"][0]
     assert row["violation"]
     sc = load_scenario(row["scenario_file"])
-    assert sc.safety["constraints"] == "all"
+    assert sc.safety["constraints"] == "all" and sc.safety["paper"] is True
     replay = run_scenario(sc, sc.safety["algorithm"])
     assert replay.metrics["min_distance"] == row["min_distance"]
     single = run_scenario(sc, "jssa", constraints="single")
     assert not np.array_equal(single.log.u, replay.log.u)  # the file's constraints are what the replay used
+    guard = run_scenario(sc, "jssa", paper=False)
+    assert not np.array_equal(guard.log.u, replay.log.u)   # and its paper = true
 
 
 def test_the_summary_counts_who_moved_into_whom_and_whether_a_stop_could_have_avoided_it():

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 
 import numpy as np
 import pytest
 
-from conftest import SHORT_SCENARIO, VENV_BIN
+from conftest import REPO, SHORT_SCENARIO, VENV_BIN
 from jssa.cli import main
 from jssa.dynamics import TAU
+from jssa.guard import GUARD_INDEX
 from jssa.safety import IndexParams
 from jssa.scenario import load_scenario
 from jssa.simulation import run_scenario
@@ -54,13 +56,30 @@ def test_console_script_runs_a_shipped_scenario_prints_the_table_and_writes_the_
     r = subprocess.run([str(VENV_BIN / "jssa"), "run", "approach_retreat", "--json", str(out)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.startswith("approach_retreat: jssa (lambda1 = 3, lambda2 = 1, d_min = 0.05 m)")
+    assert r.stdout.startswith("approach_retreat: jssa (lambda1 = 1, lambda2 = 0.25, d_min = 0.05 m)")  # the guard's
     for row in TABLE_ROWS:
         assert row in r.stdout
     m = json.loads(out.read_text())
     sc = load_scenario("approach_retreat")
     check_metrics(m, int(round(sc.duration / TAU)))
-    assert (m["scenario"], m["algorithm"], m["lambda1"], m["lambda2"], m["d_min"]) == ("approach_retreat", "jssa", 3.0, 1.0, 0.05)
+    assert (m["scenario"], m["algorithm"], m["paper"], m["lambda1"], m["lambda2"], m["d_min"]) == \
+        ("approach_retreat", "jssa", False, 1.0, 0.25, 0.05)
+
+
+def test_paper_runs_the_papers_filter_with_the_papers_lambdas_and_reproduces_docs_results(tmp_path):
+    """`jssa run --paper` is the filter behind docs/results.md: its numbers, exactly."""
+    from jssa.cli import main
+
+    results = json.loads((REPO / "docs" / "results.json").read_text())
+    for scenario, key in (("approach_retreat", "comparison"), ("handover", "handover")):
+        out = tmp_path / f"{scenario}.json"
+        assert main(["run", scenario, "--paper", "--json", str(out)]) == 0
+        m = json.loads(out.read_text())
+        doc = next(r for r in results[key] if r["algorithm"] == "jssa")
+        assert (m["paper"], m["lambda1"], m["lambda2"]) == (True, 3.0, 1.0)
+        for k in ("min_distance", "first_trigger_s", "last_trigger_s", "active_duration_s", "triggers",
+                  "infeasible_ticks", "max_jerk_ratio", "host_replans"):
+            assert m[k] == doc[k], (scenario, k)
 
 
 def test_console_script_bad_scenario_exits_2_with_one_line_naming_the_file_and_key(write_scenario):
@@ -83,7 +102,7 @@ def test_main_run_writes_json_equal_to_the_runs_metrics(short_scenario, tmp_path
     m = json.loads(out.read_text())
     sc = load_scenario(short_scenario)
     check_metrics(m, int(round(sc.duration / TAU)))
-    want = run_scenario(sc, "jssa", IndexParams()).metrics  # deterministic but for the timings
+    want = run_scenario(sc, "jssa", GUARD_INDEX).metrics  # deterministic but for the timings
     for k in JSON_KEYS - TIMING_KEYS:
         assert m[k] == pytest.approx(want[k]), k
     assert m["first_trigger_s"] is not None  # the short scenario does make JSSA act
@@ -106,23 +125,24 @@ def test_main_credit_and_rate_choose_the_switching_rule(short_scenario, tmp_path
     assert main(["run", str(short_scenario), "--credit", "all", "--rate", "fixed", "--json", str(out)]) == 0
     m = json.loads(out.read_text())
     assert (m["algorithm"], m["credit"], m["rate"]) == ("jssa", "all", "fixed")
-    want = run_scenario(load_scenario(short_scenario), "jssa", IndexParams(credit="all", rate="fixed")).metrics
+    want = run_scenario(load_scenario(short_scenario), "jssa",
+                        dataclasses.replace(GUARD_INDEX, credit="all", rate="fixed")).metrics
     assert m["min_distance"] == pytest.approx(want["min_distance"])
     assert m["active_duration_s"] == pytest.approx(want["active_duration_s"])
 
 
-def test_the_scenarios_constraints_are_the_runs_unless_the_command_line_says_otherwise(short_scenario, tmp_path):
+def test_the_scenarios_constraints_are_the_papers_runs_unless_the_command_line_says_otherwise(short_scenario, tmp_path):
     text = short_scenario.read_text()
     text = text.replace("[safety]", '[safety]\nconstraints = "all"') if "[safety]" in text else text + '\n[safety]\nconstraints = "all"\n'
     all_pairs = tmp_path / "all.toml"
     all_pairs.write_text(text)
     sc = load_scenario(short_scenario)
-    want_all = run_scenario(sc, "jssa", constraints="all").metrics
-    want_single = run_scenario(sc, "jssa", constraints="single").metrics
+    want_all = run_scenario(sc, "jssa", constraints="all", paper=True).metrics
+    want_single = run_scenario(sc, "jssa", constraints="single", paper=True).metrics
     assert want_all["active_duration_s"] != want_single["active_duration_s"]  # the two modes differ here
     for argv, want in (([], want_all), (["--constraints", "single"], want_single)):
         out = tmp_path / "m.json"
-        assert main(["run", str(all_pairs), *argv, "--json", str(out)]) == 0
+        assert main(["run", str(all_pairs), "--paper", *argv, "--json", str(out)]) == 0
         m = json.loads(out.read_text())
         assert m["active_duration_s"] == pytest.approx(want["active_duration_s"])
         assert m["min_distance"] == pytest.approx(want["min_distance"])

@@ -26,7 +26,9 @@ def robot() -> RobotModel:
 @pytest.fixture(scope="module")
 def approach(robot):
     sc = load_scenario("approach_retreat")
-    return {algo: run_scenario(sc, algo, robot=robot) for algo in ("jssa", "none", "ssa")}
+    runs = {algo: run_scenario(sc, algo, robot=robot) for algo in ("jssa", "none", "ssa")}
+    runs["paper"] = run_scenario(sc, "jssa", robot=robot, paper=True)
+    return runs
 
 
 def human_closest_time(sc) -> float:
@@ -92,8 +94,8 @@ def test_ssa_saturates_the_jerk_more_often_than_jssa(approach):
     assert approach["ssa"].metrics["ticks_at_jerk_bound"] > approach["jssa"].metrics["ticks_at_jerk_bound"]
 
 
-def test_turning_inactive_replans_internally_then_the_host_replans_after_its_delay(approach):
-    log = approach["jssa"].log
+def test_the_papers_filter_replans_on_its_first_inactive_tick_then_the_host_after_its_delay(approach):
+    log = approach["paper"].log
     internal = np.flatnonzero(log.internal_replan)
     host = np.flatnonzero(log.host_replan)
     assert internal.size > 0 and host.size > 1  # the first host plan is the initial one
@@ -103,6 +105,21 @@ def test_turning_inactive_replans_internally_then_the_host_replans_after_its_del
     # the host's plans after a release come no sooner than its delay (0.1 s = 12.5 ticks)
     later = host[host > releases[0]]
     assert later.size > 0 and (later[0] - releases[0]) * 0.008 >= 0.1 - 1e-9
+
+
+def test_the_guard_replans_after_six_ticks_without_a_safety_action_and_plans_go_on_meanwhile(approach):
+    """The guard's internal replan after a safety action fires on the 6th consecutive tick with
+    none (the original's debounce), never on the release itself; the host's plan follows after
+    its delay. (While the filter acts with the buffer empty, the arm is brought to rest: the
+    replans on active ticks.)"""
+    log = approach["jssa"].log
+    internal = [k for k in np.flatnonzero(log.internal_replan) if not log.active[k]]
+    assert internal
+    for k in internal:
+        assert log.active[k - 6] and not log.active[k - 5:k + 1].any(), k
+    host = np.flatnonzero(log.host_replan)
+    later = host[host > internal[0]]
+    assert later.size > 0 and (later[0] - internal[0]) * 0.008 >= 0.1 - 1e-9
 
 
 def test_larger_lambda1_triggers_earlier_as_in_table_i(robot):
