@@ -318,10 +318,7 @@ class Controller:
         pair = self.distance.critical_pair(segments, vel, self._person_pairs if guarded else None)
         if guarded:
             bounds = admissible_jerk(self.ddq, self.robot.limits, tau, self.q, self.dq)
-            fixtures = self.filter.fixture_pairs(self.distance, segments, vel, self.dq, self.ddq)
-            out = self.filter(self.q, self.dq, self.ddq, u_nom, pair, fixtures, segments, vel,
-                              self.distance.human_radii, self.distance.movable, bounds,
-                              self.distance.capsule_person_distances())
+            out = self.filter(self.q, self.dq, self.ddq, u_nom, pair, self.distance, segments, vel, bounds)
         elif getattr(self.filter, "wants_all_pairs", False):
             others = self.filter.candidate_pairs(self.distance, segments, vel, self.config.activation)
             out = self.filter(self.q, self.dq, self.ddq, u_nom, pair, others)

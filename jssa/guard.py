@@ -210,16 +210,16 @@ class GuardFilter(JSSAFilter):
         bound = decay_bound(fixture_index(d, d_dot, d_ddot, g), tau, g.fixture_lambda1)
         return linear_row(Delta, self.BC @ pk.J, pair.radius_sum, self._fixture_w, g.fixture_d_min, bound)
 
-    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair, fixtures: list[CriticalPair],
-                 human_segments: np.ndarray, human_velocity: np.ndarray, human_radii: np.ndarray,
-                 movable: np.ndarray, bounds: tuple[np.ndarray, np.ndarray],
-                 capsule_distances: np.ndarray) -> FilterOutput:
+    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair, distance: DistanceModel, human_segments: np.ndarray,
+                 human_velocity: np.ndarray, bounds: tuple[np.ndarray, np.ndarray]) -> FilterOutput:
         """One QP over the rows of every person pair that is near or may reach phi >= 0 this
-        tick, the receiving hand's speed caps and the `fixtures` rows. `pair`: the closest
-        movable person pair (telemetry: its d, d-dot, d-ddot, phi). `active` when the rows
-        changed the command (a clip to U alone is not a safety action). `bounds`: U, (lo, hi) of
-        `admissible_jerk` at this state (rad/s^3); `capsule_distances`: per robot capsule, its
-        closest person (m)."""
+        tick, the receiving hand's speed caps and the fixture rows (`fixture_pairs`), from the
+        last `critical_pair` call of `distance`. `pair`: the closest movable person pair
+        (telemetry: its d, d-dot, d-ddot, phi). `active` when the rows changed the command (a
+        clip to U alone is not a safety action). `bounds`: U, (lo, hi) of `admissible_jerk` at
+        this state (rad/s^3)."""
+        fixtures = self.fixture_pairs(distance, human_segments, human_velocity, dq, ddq)
+        capsule_distances, movable, human_radii = distance.capsule_person_distances(), distance.movable, distance.human_radii
         p, g, tau = self.params, self.guard, self.tau
         lo, hi = bounds
         u0 = np.minimum(np.maximum(u_nom, lo), hi)

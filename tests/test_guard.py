@@ -116,8 +116,7 @@ def test_a_tool_closing_fast_on_the_receiving_hand_is_slowed_to_the_cap(robot, s
     dm = ctrl.distance
     pair = dm.critical_pair(seg, np.zeros_like(seg), ctrl._person_pairs)
     bounds = admissible_jerk(ddq, robot.limits, 0.008, q, dq)
-    out = ctrl.filter(q, dq, ddq, np.zeros(6), pair, [], seg, np.zeros_like(seg), dm.human_radii, dm.movable, bounds,
-                      dm.capsule_person_distances())
+    out = ctrl.filter(q, dq, ddq, np.zeros(6), pair, dm, seg, np.zeros_like(seg), bounds)
     assert out.active == slowed
     if slowed:
         assert (J @ out.u)[0] < 0.0       # the tool's jerk points away from the hand
