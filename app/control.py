@@ -38,6 +38,7 @@ from jssa.safety import IndexParams
 from jssa.tasks import HoldTask, at_rest
 
 from .inputs import HumanInput, People
+from .world import mode_settings
 
 STOP_TIME_LIMIT = 0.5
 """At shutdown, the longest the loop keeps ticking to bring the arm to rest (s)."""
@@ -190,8 +191,13 @@ class ControlLoop:
         return fut
 
     # ---- commands (run on the control thread through `submit`) -------------------------------
-    def set_safety(self, algorithm: str, params: IndexParams, constraints: str | None = None) -> None:
-        self.controller.set_algorithm(algorithm, params, constraints)
+    def set_safety(self, algorithm: str, params: IndexParams, mode: str | None = None) -> None:
+        """The filter's settings; `mode`: what jssa guards (app.world.GUARD_LABEL)."""
+        if mode is None:
+            self.controller.set_algorithm(algorithm, params)
+        else:
+            paper, constraints = mode_settings(mode)
+            self.controller.set_algorithm(algorithm, params, constraints, paper)
 
     def set_task(self, task: str, give: Callable[[Controller, str], None]) -> None:
         give(self.controller, task)

@@ -51,9 +51,9 @@ class DemoGui:
                                           hint="coefficient of d-ddot; 1 + lambda1 s + lambda2 s^2 needs negative real roots")
             self.d_min = gui.add_number("d_min (m)", p.d_min, step=0.01, hint="safety margin (m)")
             self.guard = gui.add_dropdown("jssa guards", tuple(GUARD_LABEL.values()), initial_value=GUARD_LABEL[app.constraints],
-                                          hint="the paper's single critical pair, or a QP row for every pair within 0.5 m"
-                                               + (" (--paper: the critical pair)" if app.paper else ""),
-                                          disabled=app.paper)
+                                          hint="the guard: a row for every pair that means something and a braking "
+                                               "shield; or the paper's filter (--paper) on its critical pair or on "
+                                               "every pair within 0.5 m")
             self.safety_msg = gui.add_markdown("")
         with gui.add_folder("Task"):
             self.task = gui.add_dropdown("task", app.task_labels, initial_value=TASK_LABEL.get(app.task, "home"))
@@ -273,8 +273,7 @@ def status_markdown(app: "DemoApp") -> str:
         ("robot", app.robot_label),
         ("applied", f"{app.algorithm}, lambda1 {app.params.lambda1:g}, lambda2 {app.params.lambda2:g}, "
                     f"d_min {app.params.d_min:g}, task {TASK_LABEL.get(app.task, app.task)}"
-                    + (", every nearby pair" if app.constraints == "all" and app.algorithm == "jssa" else "")
-                    + (", paper" if app.paper else "")),
+                    + (f", {GUARD_LABEL[app.constraints]}" if app.algorithm == "jssa" else "")),
         ("ticks", f"{st.ticks}"),
     ]
     if rec is not None and rec.planner_error:

@@ -47,10 +47,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where recordings go (default ./recordings)")
     p.add_argument("--algo", choices=ALGORITHMS, default="jssa", help="safety filter at start (default jssa)")
     p.add_argument("--constraints", choices=CONSTRAINTS, default=None,
-                   help="jssa guards the critical pair only (the paper; the default unless the scenario's "
-                        "[safety] says constraints = \"all\") or every pair within 0.5 m")
+                   help="the paper's filter (implies --paper) on the critical pair only (single, the paper) or on "
+                        "every pair within 0.5 m (all); default: the guard, or the scenario's [safety]")
     p.add_argument("--paper", action="store_true",
-                   help="the paper's filter exactly: the single critical pair, its rules (not with --constraints all)")
+                   help="the paper's filter exactly: the critical pair (or --constraints all), its rules, no braking "
+                        "shield (default: the guard: every meaningful pair, the shield)")
     p.add_argument("--robot", metavar="PATH.urdf", default=None,
                    help="another serial arm (default: the FANUC), as in `jssa run --robot`")
     p.add_argument("--capsules", metavar="FILE", default=None,
@@ -131,8 +132,6 @@ def main(argv: list[str] | None = None) -> int:
             _port(value, name)
         if not args.no_rerun and len({args.port, args.rerun_port, args.rerun_grpc_port}) < 3:
             raise ValueError("--port, --rerun-port and --rerun-grpc-port must be three different ports")
-        if args.paper and args.constraints == "all":
-            raise ValueError("--paper guards the single critical pair: it does not go with --constraints all")
         check_robot(args)
     except ValueError as e:
         print(f"jssa-demo: error: {e}", file=sys.stderr)

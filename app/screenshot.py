@@ -55,12 +55,13 @@ def project(camera, point) -> tuple[float, float]:
 
 
 def canvas_pixels(page) -> np.ndarray:
-    """The 3D canvas as an RGB array."""
+    """The 3D canvas as an RGB array (a page screenshot clipped to the canvas: an element
+    screenshot waits for the canvas to be still, which a live scene need not be)."""
     from io import BytesIO
 
     from PIL import Image
 
-    png = page.locator("canvas").first.screenshot()
+    png = page.screenshot(clip=page.locator("canvas").first.bounding_box())
     return np.asarray(Image.open(BytesIO(png)).convert("RGB"))
 
 

@@ -26,7 +26,6 @@ import viser
 from jssa.controller import Controller
 from jssa.human import HumanShape
 from jssa.robot import RobotModel
-from jssa.multi import CONSTRAINTS
 from jssa.guard import default_params
 from jssa.safety import IndexParams, InvalidParameter
 from jssa.scenario import Scenario, ScenarioError
@@ -36,7 +35,7 @@ from .gui import DemoGui
 from .inputs import MAX_PEOPLE, HumanInput, People
 from .scene import Avatar, ScenePusher, SceneView
 from .streaming import LiveStream, PortTaken, Publisher, RecordingInfo, check_port_free, display_host
-from .world import (ALGORITHMS, D_MIN_LIMIT, TASKS, PickPlace, RobotSpec, World, build_controller,
+from .world import (ALGORITHMS, D_MIN_LIMIT, GUARD_LABEL, TASKS, PickPlace, RobotSpec, World, build_for_mode, guard_mode,
                     default_scenario, give_task, load_cell, newcomer_spot, safety_params, with_people)
 
 SWAP_TIMEOUT = 10.0
@@ -60,9 +59,9 @@ class DemoConfig:
     robot: str | None = None          # another arm: its URDF (default: the FANUC)
     capsules: str | None = None       # its capsules (TOML [[capsules]]); default: fitted
     limits: str | None = None         # its acceleration and jerk limits (TOML, deg)
-    constraints: str | None = None    # jssa: single (the critical pair, the paper) | all (every pair nearby);
-                                      # None: the scenario's [safety] constraints, else single
-    paper: bool = False               # the paper's filter exactly (the critical pair, whatever a scenario says)
+    constraints: str | None = None    # the paper's filter on: single (the critical pair) | all (every pair nearby);
+                                      # None: the scenario's [safety] constraints (with its paper), else the guard
+    paper: bool = False               # the paper's filter exactly (with `constraints`, else the critical pair)
 
 
 def is_loopback(host: str) -> bool:
@@ -99,11 +98,11 @@ class DemoApp:
         self._check_people(scenario)
         algo_override = scenario.safety.get("algorithm")
         self.algorithm = algo_override or cfg.algorithm
-        _, params = safety_params(scenario, default_params(self.algorithm, cfg.paper or scenario.safety.get("paper", False)))
+        # what jssa guards (GUARD_LABEL: checked by argparse, the scenario's parser and the controller)
+        self.constraints = self._mode(cfg.paper, cfg.constraints, scenario)
+        self.paper = self.constraints != "guard"
+        _, params = safety_params(scenario, default_params(self.algorithm, self.paper))
         self.params = params
-        # what jssa guards (checked by argparse, the scenario's parser and the controller)
-        self.paper = cfg.paper
-        self.constraints = self._guard(cfg.constraints or scenario.safety.get("constraints", "single"))
         self.pick_place = None if self.robot_spec.custom else PickPlace.load()
         self.task_labels = tuple(k for k, v in TASKS.items() if v != "waypoints" or self.pick_place is not None)
         self.robot_label = (FANUC_LABEL if not self.robot_spec.custom else
@@ -169,14 +168,17 @@ class DemoApp:
         return World(scenario, generation, task=scenario.task, obstacles=list(scenario.obstacles),
                      home_deg=np.degrees(self.robot.home))
 
-    def _build(self, scenario: Scenario, algorithm: str, params: IndexParams, constraints: str | None = None) -> Controller:
-        """A controller for the scenario's cell and people, on its own model of the demo's arm."""
-        return build_controller(scenario, algorithm, params, robot=self.robot_spec.load(),
-                                constraints=constraints or self.constraints, paper=self.paper)
+    def _build(self, scenario: Scenario, algorithm: str, params: IndexParams, mode: str | None = None) -> Controller:
+        """A controller for the scenario's cell and people, on its own model of the demo's arm,
+        in guard `mode` (GUARD_LABEL; default: the demo's)."""
+        return build_for_mode(scenario, algorithm, params, mode or self.constraints, robot=self.robot_spec.load())
 
-    def _guard(self, constraints: str) -> str:
-        """What jssa guards: `constraints`, but always the critical pair with --paper."""
-        return "single" if self.paper else constraints
+    @staticmethod
+    def _mode(paper: bool, constraints: str | None, scenario: Scenario) -> str:
+        """The guard mode: the command line's, else the scenario's [safety] paper and constraints."""
+        if paper or constraints:
+            return guard_mode(paper, constraints)
+        return guard_mode(scenario.safety.get("paper", False), scenario.safety.get("constraints"))
 
     def _rerun_robot(self) -> RobotModel:
         """The arm for the rerun publisher. jssa.recording.log_static_scene styles the series of
@@ -284,15 +286,14 @@ class DemoApp:
             return await self.apply_safety(**values)
 
     async def apply_safety(self, algorithm, lambda1, lambda2, d_min, constraints=None) -> tuple[bool, str]:
-        """Validate and apply the safety filter's settings (`constraints`: single | all, what
-        jssa guards; None keeps it); invalid ones are refused with the reason and change nothing."""
+        """Validate and apply the safety filter's settings (`constraints`: the guard mode of
+        GUARD_LABEL, what jssa guards; None keeps it); invalid ones are refused with the reason
+        and change nothing."""
         constraints = self.constraints if constraints is None else constraints
         if algorithm not in ALGORITHMS:
             return False, f"refused: unknown algorithm {algorithm!r} (choose one of {', '.join(ALGORITHMS)})"
-        if constraints not in CONSTRAINTS:
-            return False, f"refused: unknown guard {constraints!r} (choose one of {', '.join(CONSTRAINTS)})"
-        if self._guard(constraints) != constraints:
-            return False, "refused: --paper guards the critical pair only"
+        if constraints not in GUARD_LABEL:
+            return False, f"refused: unknown guard {constraints!r} (choose one of {', '.join(GUARD_LABEL)})"
         for name, v in (("lambda1", lambda1), ("lambda2", lambda2), ("d_min", d_min)):
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 return False, f"refused: {name} must be a number, got {v!r}"
@@ -308,8 +309,9 @@ class DemoApp:
         except Exception as e:  # noqa: BLE001
             return False, f"refused: {e}"
         self.algorithm, self.params, self.constraints = algorithm, params, constraints
+        self.paper = constraints != "guard"
         return True, (f"applied: {algorithm}, lambda1 = {params.lambda1:g} s, lambda2 = {params.lambda2:g} s^2, "
-                      f"d_min = {params.d_min:g} m" + (", every nearby pair" if constraints == "all" and algorithm == "jssa" else ""))
+                      f"d_min = {params.d_min:g} m" + (f", {GUARD_LABEL[constraints]}" if algorithm == "jssa" else ""))
 
     async def set_task(self, label: str) -> tuple[bool, str]:
         task = TASKS.get(label) if label in self.task_labels else None
@@ -392,7 +394,7 @@ class DemoApp:
         except (ScenarioError, InvalidParameter) as e:
             return False, f"refused: {e}"
         algorithm = algo_override or self.algorithm
-        constraints = self._guard(sc.safety.get("constraints", self.constraints))
+        constraints = self._mode(False, None, sc) if ("paper" in sc.safety or "constraints" in sc.safety) else self.constraints
         controller = await asyncio.to_thread(self._build, sc, algorithm, params, constraints)
         world = self._world(sc, self.world.generation + 1)
         starts = sc.human_poses(0.0)
@@ -411,6 +413,7 @@ class DemoApp:
         self._sync_avatars()
         self.world, self.algorithm, self.params, self.task = world, algorithm, params, sc.task
         self.constraints = constraints
+        self.paper = constraints != "guard"
         self.waypoints_deg = list(sc.waypoints_deg) if sc.task == "waypoints" else []
         self.segment_time = sc.segment_time
         self.scene_view.set_obstacles(world.obstacles)

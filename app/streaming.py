@@ -252,7 +252,7 @@ class RecordingInfo:
     segment_time: float
     obstacles: list
     host_delay: float = 0.1
-    constraints: str = "single"   # what jssa guards: single | all
+    constraints: str = "guard"    # what jssa guards: guard | single | all (app.world.GUARD_LABEL)
 
 
 @dataclass
@@ -491,8 +491,10 @@ def session_scenario_text(rc: Recording, path: np.ndarray, hand: np.ndarray | No
     info = rc.info
     p = info.params
     safety = {"algorithm": info.algorithm, **dataclasses.asdict(p)}
-    if info.constraints != "single":
-        safety["constraints"] = info.constraints
+    if info.constraints != "guard":   # the paper's filter, on the critical pair or every nearby pair
+        safety["paper"] = True
+        if info.constraints != "single":
+            safety["constraints"] = info.constraints
     if not math.isclose(info.host_delay, 0.1):
         safety["host_delay"] = float(info.host_delay)
     task = info.task if info.task in ("home", "waypoints", "handover") else "home"

@@ -21,8 +21,23 @@ from jssa.scenario import ALGORITHMS, SCENARIOS, Scenario, load_scenario  # noqa
 
 # GUI label -> the library's task name
 TASKS = {"home": "home", "pick-and-place": "waypoints", "handover": "handover"}
-GUARD_LABEL = {"single": "critical pair", "all": "every nearby pair"}  # jssa.multi.CONSTRAINTS -> GUI label
+GUARD_LABEL = {"guard": "the guard: every pair + brake shield", "single": "the paper: critical pair",
+               "all": "the paper: every nearby pair"}
+"""What jssa guards, as the demo offers it: the default guard, or the paper's filter (--paper) on
+the critical pair or on every nearby pair (jssa.multi.CONSTRAINTS) -> the GUI's label."""
 GUARD_BY_LABEL = {label: c for c, label in GUARD_LABEL.items()}
+
+
+def guard_mode(paper: bool, constraints: str | None) -> str:
+    """The demo's guard mode from --paper and --constraints (or a scenario's [safety] paper and
+    constraints): the guard unless the paper's filter is asked for; constraints name the
+    paper's variants, so they imply it."""
+    return (constraints or "single") if paper or constraints else "guard"
+
+
+def mode_settings(mode: str) -> tuple[bool, str]:
+    """(paper, constraints) of a guard mode for the controller."""
+    return (False, "single") if mode == "guard" else (True, mode)
 TASK_LABEL = {v: k for k, v in TASKS.items()}
 
 D_MIN_LIMIT = 1.0
@@ -156,6 +171,13 @@ def build_controller(scenario: Scenario, algorithm: str, params: IndexParams, ro
     so a build in a GUI thread never touches the running controller's model."""
     return controller_for(scenario, robot or RobotModel(), algorithm, params,
                           host_delay=scenario.safety.get("host_delay", 0.1), constraints=constraints, paper=paper)
+
+
+def build_for_mode(scenario: Scenario, algorithm: str, params: IndexParams, mode: str,
+                   robot: RobotModel | None = None) -> Controller:
+    """`build_controller` for one of the demo's guard modes (GUARD_LABEL)."""
+    paper, constraints = mode_settings(mode)
+    return build_controller(scenario, algorithm, params, robot, constraints, paper)
 
 
 def give_task(controller: Controller, task: str, pick_place: PickPlace | None) -> None:

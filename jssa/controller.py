@@ -102,9 +102,8 @@ class Controller:
         clip = cfg.human_velocity_clip
         if clip is not None and not (math.isfinite(clip) and clip > 0):
             raise InvalidParameter(f"human velocity clip {clip!r} must be a finite speed > 0 (m/s)")
-        self.distance = DistanceModel(robot, self.human_shape.radii, obstacles, people,
-                                      static_fixture_pairs=cfg.paper)
-        self._person_pairs = self.distance.person_pair & self.distance.movable_pair
+        self.obstacles = list(obstacles)
+        self._build_distance()
         self.planner = JerkPlanner(robot.limits, self.config.tau, robot.plan_speed_scale, robot.min_segment_time)
         self.task = task if isinstance(task, Task) else make_task(task, robot, self.planner, waypoints, segment_time,
                                                                   self.config.paper)
@@ -115,16 +114,35 @@ class Controller:
         self.reset()
 
     # ---- configuration ------------------------------------------------------------------------
-    def set_algorithm(self, name: str, params: IndexParams | None = None, constraints: str | None = None) -> None:
-        """Swap the safety filter, and with `constraints` (single | all) what jssa guards (a bad
-        name or parameter raises and changes nothing)."""
-        params = params or self.config.params
-        constraints = constraints or self.config.constraints
-        new = self._make_filter(name, params, constraints)
+    def set_algorithm(self, name: str, params: IndexParams | None = None, constraints: str | None = None,
+                      paper: bool | None = None) -> None:
+        """Swap the safety filter, and with `constraints` (single | all) what the paper's jssa
+        guards, with `paper` whether jssa is the paper's filter or the guard (a bad name or
+        parameter raises and changes nothing)."""
+        cfg = self.config
+        params = params or cfg.params
+        constraints = constraints or cfg.constraints
+        paper = cfg.paper if paper is None else paper
+        if paper != cfg.paper:  # the guard leaves the pairs of the fixed base with a fixture out
+            old = (self.distance, self._person_pairs, cfg.paper, self.shield)
+            cfg.paper = paper
+            self._build_distance()
+            try:
+                new = self._make_filter(name, params, constraints)
+            except Exception:
+                self.distance, self._person_pairs, cfg.paper, self.shield = old
+                raise
+        else:
+            new = self._make_filter(name, params, constraints)
         self.filter = new
-        self.config.algorithm = name
-        self.config.params = params
-        self.config.constraints = constraints
+        cfg.algorithm = name
+        cfg.params = params
+        cfg.constraints = constraints
+
+    def _build_distance(self) -> None:
+        self.distance = DistanceModel(self.robot, self.human_shape.radii, self.obstacles, self.people,
+                                      static_fixture_pairs=self.config.paper)
+        self._person_pairs = self.distance.person_pair & self.distance.movable_pair
 
     def _make_filter(self, name: str, params: IndexParams, constraints: str):
         cfg = self.config
