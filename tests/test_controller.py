@@ -3,6 +3,8 @@ what a user of the paper's method expects to see."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import copy
 
 import numpy as np
@@ -251,3 +253,24 @@ def test_a_pose_that_jumps_metres_is_refused_until_confirmed(robot):
     held = ticks[0].human_segments[1, 0, 0]   # the core body stayed at 2.5 m while refused
     assert held == pytest.approx(2.5)
     assert ticks[-1].human_segments[1, 0, 0] == pytest.approx(0.8)  # then taken as the new place
+
+
+# ---- the default guard on the shipped scenarios (issue 10's figures) --------------------------------
+def test_the_guard_keeps_d_min_on_approach_retreat_with_at_most_three_switches(approach):
+    m = approach["jssa"].metrics
+    assert m["min_person_distance"] >= D_MIN and m["violation_ticks"] == 0
+    assert 1 <= m["active_switches"] <= 3  # the paper's Fig. 6 has one active window
+
+
+def test_the_guard_loses_no_waypoint_of_pick_place_when_the_person_is_out_of_the_way(robot):
+    sc = load_scenario("pick_place")
+    away = dataclasses.replace(sc, path=sc.path + [0.0, 3.0, 0.0, 0.0], right_hand=sc.right_hand + [0.0, 3.0, 0.0, 0.0])
+    guarded, free = (run_scenario(away, a, robot=robot).metrics for a in ("jssa", "none"))
+    assert guarded["waypoints_reached"] == free["waypoints_reached"] > 0
+    assert guarded["active_switches"] == 0
+
+
+def test_the_guard_delivers_the_handover_without_a_tick_below_d_min(robot):
+    m = run_scenario(load_scenario("handover"), "jssa", robot=robot).metrics
+    assert m["handover_delivered"] and m["handover_time_s"] < 14.0
+    assert m["violation_ticks"] == 0 and m["tool_goal_error_m"] < 0.02
