@@ -17,7 +17,7 @@ import pinocchio as pin
 
 from .dynamics import TAU
 from .robot import RobotModel
-from .safety import IndexParams
+from .guard import default_params
 from .scenario import load_scenario
 from .simulation import controller_for
 
@@ -29,15 +29,15 @@ def _stats(x_us: np.ndarray) -> dict:
             "max": float(np.max(x_us)), "mean": float(np.mean(x_us)), "n": int(x_us.size)}
 
 
-def record_steps(algo: str, min_steps: int, tau: float = TAU, robot: RobotModel | None = None):
+def record_steps(algo: str, min_steps: int, tau: float = TAU, robot: RobotModel | None = None, paper: bool = False):
     """Run the shipped scenarios (repeatedly) until `min_steps` ticks: per-tick step times and the
-    states the floor replays."""
+    states the floor replays (`paper`: the paper's filter instead of the guard)."""
     robot = robot or RobotModel()
     safety, whole, states = [], [], []
     while len(safety) < min_steps:
         for name in SCENARIOS:
             sc = load_scenario(name)
-            ctrl = controller_for(sc, robot, algo, IndexParams(), tau)
+            ctrl = controller_for(sc, robot, algo, default_params(algo, paper), tau, paper=paper)
             for i in range(int(round(sc.duration / tau))):
                 q, dq, ddq = ctrl.q.copy(), ctrl.dq.copy(), ctrl.ddq.copy()
                 tick = ctrl.step(sc.human_pose(i * tau))
@@ -82,11 +82,14 @@ def native_floor(states, robot: RobotModel, ctrl) -> np.ndarray:
 
 
 def bench(min_steps: int = 20000, algos=("jssa", "ssa"), tau: float = TAU) -> dict:
-    """Step-time distributions for each algorithm, the native floor and their ratio."""
+    """Step-time distributions for each algorithm, the native floor and their ratio; jssa also as
+    the paper's filter (`jssa-paper`), side by side with the guard in the same run."""
     result: dict = {"tau_s": tau, "algorithms": {}}
     robot = RobotModel()
-    for algo in algos:
-        safety, whole, states, robot, ctrl = record_steps(algo, min_steps, tau, robot)
+    runs = [(a, False) for a in algos] + ([("jssa", True)] if "jssa" in algos else [])
+    for algo, paper in runs:
+        safety, whole, states, robot, ctrl = record_steps(algo, min_steps, tau, robot, paper)
+        algo = "jssa-paper" if paper else algo
         floor = native_floor(states, robot, ctrl)
         # headless speed: simulated time over wall time of the ticks alone
         result["algorithms"][algo] = {
@@ -102,12 +105,12 @@ def bench(min_steps: int = 20000, algos=("jssa", "ssa"), tau: float = TAU) -> di
 
 def format_bench(result: dict) -> str:
     lines = [f"tau = {result['tau_s'] * 1e3:g} ms",
-             f"{'algo':6s} {'what':16s} {'median':>8s} {'p99':>8s} {'max':>8s}   (us)"]
+             f"{'algo':10s} {'what':16s} {'median':>8s} {'p99':>8s} {'max':>8s}   (us)"]
     for algo, r in result["algorithms"].items():
         for key, label in (("safety_step_us", "safety step"), ("tick_us", "whole tick"), ("native_floor_us", "native floor")):
             s = r[key]
-            lines.append(f"{algo:6s} {label:16s} {s['median']:8.1f} {s['p99']:8.1f} {s['max']:8.1f}")
-        lines.append(f"{algo:6s} step / floor (median) = {r['ratio_median']:.2f}; filter active on "
+            lines.append(f"{algo:10s} {label:16s} {s['median']:8.1f} {s['p99']:8.1f} {s['max']:8.1f}")
+        lines.append(f"{algo:10s} step / floor (median) = {r['ratio_median']:.2f}; filter active on "
                      f"{100 * r['active_share']:.0f}% of ticks; {r['realtime_factor']:.0f}x real time "
                      f"(ticks only); budget per tick {result['tau_s'] * 1e6:.0f} us")
     return "\n".join(lines)

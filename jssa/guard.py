@@ -349,7 +349,7 @@ def batch_index_bound(phi, d, d_dot, delta, v_H, radius_sum, p: IndexParams, tau
         ref = np.minimum(phi, p.d_min * p.d_min - dh * dh - p.lambda1 * dh_dot - p.lambda2 * dh_ddot)
     fall = np.maximum(p.eta * tau, p.kappa * tau * phi)
     if p.rate == "closing":  # fall by tau phi / t_close, t_close = (d - d_min) / -d-dot while d falls
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             t_close = np.where(d <= p.d_min, 0.0, np.where(d_dot >= 0.0, np.inf, (d - p.d_min) / -d_dot))
             fall = np.maximum(fall, np.where(t_close <= tau, phi, phi * tau / t_close))
     return np.where(phi <= 0.0, 0.0, np.maximum(0.0, ref - fall))
