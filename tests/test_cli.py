@@ -77,9 +77,10 @@ def test_paper_runs_the_papers_filter_with_the_papers_lambdas_and_reproduces_doc
         m = json.loads(out.read_text())
         doc = next(r for r in results[key] if r["algorithm"] == "jssa")
         assert (m["paper"], m["lambda1"], m["lambda2"]) == (True, 3.0, 1.0)
-        for k in ("min_distance", "first_trigger_s", "last_trigger_s", "active_duration_s", "triggers",
-                  "infeasible_ticks", "max_jerk_ratio", "host_replans"):
+        for k in ("triggers", "infeasible_ticks", "host_replans", "first_trigger_s", "last_trigger_s", "active_duration_s"):
             assert m[k] == doc[k], (scenario, k)
+        for k in ("min_distance", "max_jerk_ratio", "mean_critical_velocity"):  # (the last digits may follow the CPU)
+            assert m[k] == pytest.approx(doc[k], rel=1e-9), (scenario, k)
 
 
 def test_console_script_bad_scenario_exits_2_with_one_line_naming_the_file_and_key(write_scenario):
