@@ -175,14 +175,15 @@ class GuardFilter(JSSAFilter):
 
     def motion_bounds(self, dq: np.ndarray, ddq: np.ndarray) -> tuple[float, float, float]:
         """Upper bounds of any capsule point's speed V (m/s), classic acceleration A (m/s^2) and
-        jerk J (m/s^3, at any admissible joint jerk), from the joints' reach r (`RobotModel.reach`):
-        V = r'|dq|, A = r'|ddq| + r'|dq| sum|dq|, J = r' jmax + 3 r'|ddq| sum|dq| +
-        r'|dq| (sum|dq|)^2 (the rigid-body terms bounded joint by joint)."""
+        jerk J (m/s^3, at any admissible joint jerk), from the joints' reach r (`RobotModel.reach`)
+        and w = sum|dq| (the largest angular speed of a link): V = r'|dq|, A = r'|ddq| +
+        2 w r'|dq|, J = r' jmax + 6 w r'|ddq| + 4 w^2 r'|dq| (the velocity-product terms of a
+        chain bounded joint by joint, each counted twice over)."""
         r = self.robot.reach
         adq, addq = np.abs(dq), np.abs(ddq)
         w = float(adq.sum())
         rv, ra = float(r @ adq), float(r @ addq)
-        return rv, ra + rv * w, self._reach_jerk + 3.0 * ra * w + rv * w * w
+        return rv, ra + 2.0 * rv * w, self._reach_jerk + 6.0 * ra * w + 4.0 * rv * w * w
 
     def reach_limit(self, dq: np.ndarray, ddq: np.ndarray, human_velocity: np.ndarray) -> float:
         """The distance (m) beyond which no person pair can need a row this tick: beyond
