@@ -247,7 +247,10 @@ def test_drag_toward_robot_arm_keeps_distance_recorded_and_replayable(demo, tmp_
         steps = np.linspace(2.0, target, 50)  # 1.3 m in 1.7 s, a brisk walk
         await c.drag("/gizmo/body", [(x, 0.0, 0.0) for x in steps], wxyz=FACING_ROBOT)
         await c.wait_for(lambda: abs(c.human_xy()[0] - target) < 1e-6, 5)
-        await asyncio.sleep(2.5)  # the human stands close; the arm keeps away
+        # the human stands close for 2.5 s of control ticks (not of wall time: a loaded machine
+        # skips deadlines); the arm keeps away
+        start = c.number("ticks")
+        await c.wait_for(lambda: c.number("ticks") > start + 2.5 / TAU, 60)
         await c.click("Stop recording")
         saved = await c.wait_for(lambda: c.markdown_containing("saved"), 10)
         await c.close()
@@ -612,7 +615,8 @@ def test_second_person_added_guarded_named_in_the_critical_pair_and_removed(tmp_
         await c.drag("/gizmo/body2", path, wxyz=FACING_ROBOT)
         await c.wait_for(lambda: c.human_xy(2)[:2] == (0.7, 0.0), 5)
         named = await c.wait_for(lambda: c.status()["people"] == "2, closest: person 2" and c.critical_agent(), 5)
-        await asyncio.sleep(2.0)  # person 2 stands close; the arm keeps away
+        start = c.number("ticks")  # person 2 stands close for 2 s of ticks; the arm keeps away
+        await c.wait_for(lambda: c.number("ticks") > start + 2.0 / TAU, 60)
         await c.click("Stop recording")
         saved = (await c.wait_for(lambda: c.markdown_containing("saved"), 10))[0]
 
@@ -678,7 +682,8 @@ def test_demo_runs_another_arm_from_its_urdf(tmp_path):
             # 1.25 m at 0.6 m/s, the walk of the library's own test of this arm (tests/test_any_arm.py)
             await c.drag("/gizmo/body", [(x, 0.0, 0.0) for x in np.linspace(2.0, 0.75, 63)], wxyz=FACING_ROBOT)
             await c.wait_for(lambda: c.human_xy()[0] == 0.75, 5)
-            await asyncio.sleep(2.0)
+            start = c.number("ticks")  # 2 s of ticks with the person there
+            await c.wait_for(lambda: c.number("ticks") > start + 2.0 / TAU, 60)
             await c.click("Stop recording")
             saved = (await c.wait_for(lambda: c.markdown_containing("saved"), 10))[0]
 
