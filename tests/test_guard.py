@@ -129,3 +129,10 @@ def test_guard_parameters_are_checked():
         GuardParams(hand_speed=0.0)
     with pytest.raises(InvalidParameter, match="quiet_ticks"):
         GuardParams(quiet_ticks=0)
+
+
+def test_the_guards_controller_leaves_the_base_table_pair_out_and_the_papers_keeps_it(robot):
+    pairs = {paper: {(ri, a) for ri, a, _ in Controller(robot, "home", ControllerConfig(paper=paper),
+                                                       [TABLE]).distance.pair_info}
+             for paper in (False, True)}
+    assert (0, 100) in pairs[True] and (0, 100) not in pairs[False]
