@@ -68,16 +68,17 @@ class BrakingShield:
         return out
 
     def clearance(self, qs: np.ndarray, times: np.ndarray, human_segments: np.ndarray,
-                  human_velocity: np.ndarray | None) -> float:
+                  human_velocity: np.ndarray | None, human_radii: np.ndarray | None = None) -> float:
         """The smallest robot x person surface distance (m) over the postures qs at the times
         (s), the people held still and, with `human_velocity`, also moved on at it."""
         robot = self.segments(qs)
+        radii = self.human_radii if human_radii is None else human_radii
         still = capsule_clearance(robot, self.robot_radii, np.broadcast_to(human_segments, (len(qs),) + human_segments.shape),
-                                  self.human_radii)
+                                  radii)
         worst = float(still.min())
         if human_velocity is not None:
             moved = human_segments[None] + times[:, None, None, None] * human_velocity[None]
-            worst = min(worst, float(capsule_clearance(robot, self.robot_radii, moved, self.human_radii).min()))
+            worst = min(worst, float(capsule_clearance(robot, self.robot_radii, moved, radii).min()))
         return worst
 
     def reach_bound(self, dq: np.ndarray, ddq: np.ndarray, u: np.ndarray, v_human: float) -> float:
@@ -146,9 +147,4 @@ class BrakingShield:
         states = rollout(x0, jerks, self.tau)
         idx = np.unique(np.r_[np.arange(0, len(jerks), every), len(jerks) - 1])
         rows = np.arange(len(human_segments)) != (-1 if goal_row is None else goal_row)
-        radii = self.human_radii
-        try:
-            self.human_radii = radii[rows]
-            return self.clearance(states[idx, 0], idx * self.tau, human_segments[rows], None)
-        finally:
-            self.human_radii = radii
+        return self.clearance(states[idx, 0], idx * self.tau, human_segments[rows], None, self.human_radii[rows])
