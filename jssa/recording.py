@@ -47,6 +47,9 @@ ROBOT_CAPSULE_COLOR = [*ROBOT_COLOR, 70]  # translucent: the arm's meshes show i
 HUMAN_COLOR = [70, 110, 190]
 ACTIVE_COLOR = [230, 40, 40]
 PAIR_COLOR = [40, 180, 80]
+SERIES_COLORS = {"black": [30, 30, 30], "red": [220, 30, 30], "blue": [40, 110, 220], "yellow": ROBOT_COLOR,
+                 "green": [40, 170, 70], "purple": [150, 60, 190]}
+"""The plots' trace colours, by the names the views' titles use."""
 _Z = np.array([0.0, 0.0, 1.0])
 
 
@@ -54,9 +57,19 @@ FIG6_PANELS = [  # (view name, entities): the panels of the paper's Fig. 6, top 
     ("distance d (black) and d_min (red), m", ["/plots/distance", "/plots/d_min"]),
     ("relative velocity d-dot, m/s", ["/plots/velocity"]),
     ("relative acceleration d-ddot, m/s^2", ["/plots/acceleration"]),
-    ("critical link id: robot link, human link", ["/plots/critical_link/robot", "/plots/critical_link/human"]),
-    ("JSSA active (red), phi, replans (points)", ["/plots/active", "/plots/phi", "/plots/replan/**"]),
+    ("critical link id: robot link (yellow), human link (blue)",
+     ["/plots/critical_link/robot", "/plots/critical_link/human"]),
+    ("JSSA active (red), phi (blue), replans: internal (green), host (purple)",
+     ["/plots/active", "/plots/phi", "/plots/replan/**"]),
 ]
+SAFETY_PANELS = [  # who moved: the standards' terms, beside the paper's figure
+    ("closest person, m (blue), d_min (red)", ["/plots/person/distance", "/plots/d_min"]),
+    ("below d_min: 1 the person moved in, 2 the arm did", ["/plots/person/violation"]),
+]
+LOOP_PANELS = [(f"control loop: {what}", [f"/plots/loop/{entity}"]) for what, entity in (
+    ("period, ms", "period_ms"), ("lateness, ms", "lateness_ms"), ("step time, ms", "step_ms"),
+    ("overruns", "overruns"))]
+"""The demo's loop timing (app/streaming.py logs it), one series a plot."""
 JERK_PANELS = [(f"j{i} jerk, deg/s^3", [f"/plots/jerk/j{i}"]) for i in range(1, 7)]
 """One small plot per joint: all six seen at once, each named in its title."""
 VELOCITY_PANELS = [(f"j{i} velocity, deg/s", [f"/plots/joint_velocity/j{i}"]) for i in range(1, 7)]
@@ -70,23 +83,24 @@ FLOOR_HALF = 2.5
 
 
 def _series(name: str, contents) -> rrb.TimeSeriesView:
-    # the view's title says what each trace is: no legend inside the plot over the traces
+    # the view's title says what each trace is (and its colour): no legend inside the plot over the traces
     return rrb.TimeSeriesView(origin="/", name=name, contents=list(contents), plot_legend=rrb.PlotLegend(visible=False))
 
 
 def blueprint() -> rrb.Blueprint:
     """The layout of the paper's Fig. 6: the cell in 3D (its floor, the arm's meshes) beside the
-    profile plots in the figure's order; the six joint velocities and the six joint jerks one plot
-    each; the control loop."""
+    profile plots in the figure's order; who moved when below d_min; the six joint velocities and
+    the six joint jerks one plot each; the control loop. No plot shows a legend: every title names
+    its traces (and their colours where it holds more than one)."""
     fig6 = rrb.Vertical(*[_series(n, c) for n, c in FIG6_PANELS], name="Fig. 6")
     velocity = rrb.Grid(*[_series(n, c) for n, c in VELOCITY_PANELS], grid_columns=2, name="joint velocity")
     jerk = rrb.Grid(*[_series(n, c) for n, c in JERK_PANELS], grid_columns=2, name="joint jerk")
-    loop = rrb.TimeSeriesView(origin="/plots/loop", name="control loop (ms)",
-                              plot_legend=rrb.PlotLegend(rrb.components.Corner2D.LeftTop, visible=True))
+    safety = rrb.Vertical(*[_series(n, c) for n, c in SAFETY_PANELS], name="who moved")
+    loop = rrb.Grid(*[_series(n, c) for n, c in LOOP_PANELS], grid_columns=2, name="control loop")
     cell = rrb.Spatial3DView(origin="/world", name="cell", eye_controls=rrb.EyeControls3D(**CELL_EYE),
                              line_grid=rrb.LineGrid3D(visible=True, spacing=0.5))
     return rrb.Blueprint(
-        rrb.Horizontal(cell, rrb.Tabs(fig6, velocity, jerk, loop), column_shares=[1, 1]),
+        rrb.Horizontal(cell, rrb.Tabs(fig6, safety, velocity, jerk, loop), column_shares=[1, 1]),
         collapse_panels=True,
     )
 
@@ -158,18 +172,24 @@ def log_static_scene(rec: rr.RecordingStream, obstacles: "list[Obstacle]", d_min
         rec.log("/world/obstacles/capsules", rr.Capsules3D(lengths=lengths, radii=[c.radius for c in caps],
                                                            translations=trans, quaternions=quats,
                                                            colors=[[150, 120, 90]]), static=True)
-    rec.log("/plots/distance", rr.SeriesLines(names="distance", colors=[[30, 30, 30]]), static=True)
-    rec.log("/plots/d_min", rr.SeriesLines(names="d_min", colors=[[220, 30, 30]]), static=True)
+    rec.log("/plots/distance", rr.SeriesLines(names="distance", colors=[SERIES_COLORS["black"]]), static=True)
+    rec.log("/plots/d_min", rr.SeriesLines(names="d_min", colors=[SERIES_COLORS["red"]]), static=True)
     rec.log("/plots/velocity", rr.SeriesLines(names="d-dot"), static=True)
     rec.log("/plots/acceleration", rr.SeriesLines(names="d-ddot"), static=True)
-    rec.log("/plots/critical_link/robot", rr.SeriesLines(names="robot link"), static=True)
-    rec.log("/plots/critical_link/human", rr.SeriesLines(names="human link"), static=True)
-    rec.log("/plots/active", rr.SeriesLines(names="active", colors=[[220, 30, 30]]), static=True)
-    rec.log("/plots/phi", rr.SeriesLines(names="phi"), static=True)
-    rec.log("/plots/replan/internal", rr.SeriesPoints(names="internal replan", marker_sizes=[3.0]), static=True)
-    rec.log("/plots/replan/host", rr.SeriesPoints(names="host replan", marker_sizes=[3.0]), static=True)
-    rec.log("/plots/person/distance", rr.SeriesLines(names="closest person (m)"), static=True)
-    rec.log("/plots/person/violation", rr.SeriesLines(names="below d_min: 1 human-, 2 robot-caused"), static=True)
+    rec.log("/plots/critical_link/robot", rr.SeriesLines(names="robot link", colors=[SERIES_COLORS["yellow"]]),
+            static=True)
+    rec.log("/plots/critical_link/human", rr.SeriesLines(names="human link", colors=[SERIES_COLORS["blue"]]),
+            static=True)
+    rec.log("/plots/active", rr.SeriesLines(names="active", colors=[SERIES_COLORS["red"]]), static=True)
+    rec.log("/plots/phi", rr.SeriesLines(names="phi", colors=[SERIES_COLORS["blue"]]), static=True)
+    rec.log("/plots/replan/internal", rr.SeriesPoints(names="internal replan", marker_sizes=[3.0],
+                                                      colors=[SERIES_COLORS["green"]]), static=True)
+    rec.log("/plots/replan/host", rr.SeriesPoints(names="host replan", marker_sizes=[3.0],
+                                                  colors=[SERIES_COLORS["purple"]]), static=True)
+    rec.log("/plots/person/distance", rr.SeriesLines(names="closest person (m)", colors=[SERIES_COLORS["blue"]]),
+            static=True)
+    rec.log("/plots/person/violation", rr.SeriesLines(names="below d_min: 1 human-, 2 robot-caused",
+                                                      colors=[SERIES_COLORS["red"]]), static=True)
     for i in range(len(jerk_bound_deg)):
         rec.log(f"/plots/jerk/j{i + 1}", rr.SeriesLines(names=f"j{i + 1} (bound {jerk_bound_deg[i]:.0f})"), static=True)
     if velocity_limit_deg is not None:

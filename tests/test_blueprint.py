@@ -13,7 +13,7 @@ import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
 from conftest import SHORT_SCENARIO
-from jssa.recording import CELL_EYE, FIG6_PANELS, VELOCITY_PANELS, blueprint, recorded_entities
+from jssa.recording import CELL_EYE, FIG6_PANELS, SERIES_COLORS, VELOCITY_PANELS, blueprint, recorded_entities
 from jssa.scenario import load_scenario
 from jssa.simulation import run_scenario
 
@@ -32,14 +32,42 @@ def test_no_legend_over_the_traces_and_every_series_in_a_titled_view():
     for v in series:
         legend = v.properties.get("PlotLegend")
         assert legend is not None, v.name
-        if v.origin != "/plots/loop":  # (the loop's plot: its legend in the corner its traces leave free)
-            visible = legend.as_component_batches()
-            assert any("visible" in str(b.component_descriptor()).lower() and not b.as_arrow_array().to_pylist()[0]
-                       for b in visible), f"{v.name}: legend shown over the traces"
+        visible = legend.as_component_batches()
+        assert any("visible" in str(b.component_descriptor()).lower() and not b.as_arrow_array().to_pylist()[0]
+                   for b in visible), f"{v.name}: legend shown over the traces"
     names = [str(v.name) for v in series]
     for i in range(1, 7):
         assert any(n.startswith(f"j{i} jerk") for n in names), f"joint {i} has no plot"
         assert any(n.startswith(f"j{i} velocity, deg/s") for n in names), f"joint {i} has no velocity plot"
+
+
+def _static_colors(path) -> dict[str, list[int]]:
+    """entity -> the RGBA of its series style, as a real recording holds it."""
+    out = {}
+    for c in RrdReader(str(path)).stream().to_chunks():
+        b = c.to_record_batch()
+        for name in b.schema.names:
+            if name.endswith(":colors") and str(c.entity_path).startswith("/plots/"):
+                packed = b.column(name).to_pylist()[0][0]
+                out[str(c.entity_path)] = [(packed >> s) & 255 for s in (24, 16, 8)]
+    return out
+
+
+def test_a_plot_of_several_traces_names_the_colour_of_each_in_its_title(rrd):
+    _, path = rrd
+    colors = _static_colors(path)
+    name_of = {tuple(rgb): name for name, rgb in SERIES_COLORS.items()}
+    bp = blueprint()
+    several = [v for v in views(bp.root_container) if isinstance(v, rrb.TimeSeriesView)
+               and (len(v.contents) > 1 or any("**" in str(c) for c in v.contents))]
+    assert len(several) >= 4
+    for v in several:
+        entities = [e for e in colors if any(e == str(c) or (str(c).endswith("/**") and e.startswith(str(c)[:-2]))
+                                             for c in v.contents)]
+        assert len(entities) >= 2, (v.name, entities)
+        for e in entities:
+            assert tuple(colors[e]) in name_of, f"{e}: a colour no title can name"
+            assert f"({name_of[tuple(colors[e])]})" in str(v.name), f"{v.name}: does not name {e}'s colour"
 
 
 def test_the_joint_velocities_have_a_tab_of_six_plots_each_of_its_joints_series(rrd):
