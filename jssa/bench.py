@@ -1,32 +1,151 @@
-"""`jssa bench`: how long one control step takes, against the native floor and, for the guard,
-against its own Python reference step (`--backend reference`), in the same run.
+"""`jssa bench`: how long one control step takes, case by case (filter, constraint mode, one or
+two people, with or without the table), the compiled step against its Python reference
+(`--backend reference`) and against its native floor, all in the same run.
 
-The step is timed inside the controller (`Tick.safety_time_s`: critical pair and filter;
-`Tick.step_time_s`: the whole tick) over runs of the shipped scenarios. A planning tick is one on
-which the host's plan was computed (loaded or refused by the plan check) or the internal replan's
-stop: its whole tick, and the planning alone in it (the task's plan with the handover's IK, the
-plan check, the stop), are reported apart. The native floor replays the same recorded states
-through the library calls one step makes, with no Python around them: pinocchio's kinematics and
-kinematic derivatives, coal's distances through pinocchio's GeometryModel, and one piqp solve on
-the ticks where the filter acted. step / floor says what the Python glue costs.
+The step is timed inside the controller (`Tick.safety_time_s`: the critical pair, the filter and,
+for the guard, the shield; `Tick.step_time_s`: the whole tick) over runs of the shipped scenarios,
+the compiled and the reference controller alternating scenario by scenario. A planning tick is
+one on which the host's plan was computed (loaded or refused by the plan check) or the internal
+replan's stop: its whole tick, and the planning alone in it (the task's plan with the handover's
+IK, the plan check, the stop), are reported apart.
+
+The native floor is the time a safety step spends in native code, measured in that step
+(`NativeClock`): every call it makes to a numba kernel (`jssa.compiled`, `jssa.compiled_plan`), to
+pinocchio's algorithms (coal's distances run inside them) and to piqp is timed where it is made,
+with the same calls between ticks: nothing replayed, and no call the step does not make.
+step / floor is what the Python around that code costs (the clock's own two reads a call count as
+Python: the ratio errs high).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
+import piqp
 import pinocchio as pin
 
+from . import controller as controller_module
 from .dynamics import TAU
-from .robot import RobotModel
 from .guard import default_params
 from .progress import ProgressOption, counting
-from .scenario import load_scenario
+from .robot import RobotModel
+from .scenario import Scenario, load_scenario
 from .simulation import controller_for
 
 SCENARIOS = ("approach_retreat", "pick_place", "handover")
+
+
+@dataclass(frozen=True)
+class Case:
+    """One configuration the step is timed in."""
+
+    name: str
+    algo: str = "jssa"
+    paper: bool = False          # jssa: the paper's filter (else the guard)
+    constraints: str = "single"  # the paper's jssa: its critical pair (single) or a row per pair (all)
+    people: int = 1              # 2: a second person walks the first one's path mirrored, 0.5 m further out
+    fixtures: bool = True        # the scenarios' table (pick_place's) kept; False: removed
+
+    @property
+    def what(self) -> str:
+        filt = ("the paper's jssa" + (", every pair" if self.constraints == "all" else ", its single pair")
+                if self.paper else "the guard" if self.algo == "jssa" else self.algo)
+        people = "1 person" if self.people == 1 else f"{self.people} people"
+        return f"{filt}, {people}, {'with' if self.fixtures else 'without'} the table"
+
+
+CASES = (
+    Case("guard"),
+    Case("guard-2p", people=2),
+    Case("guard-no-table", fixtures=False),
+    Case("paper", paper=True),
+    Case("paper-all", paper=True, constraints="all"),
+    Case("paper-all-2p", paper=True, constraints="all", people=2),
+    Case("ssa", "ssa"),
+    Case("cbf", "cbf"),
+    Case("ssm", "ssm"),
+)
+CASE_NAMES = tuple(c.name for c in CASES)
+BACKENDS = ("compiled", "reference")
+
+
+def case_scenario(name: str, case: Case) -> Scenario:
+    """A shipped scenario as the case runs it: a second person added, the table removed."""
+    sc = load_scenario(name)
+    if case.people == 2:
+        path = sc.path.copy()
+        path[:, 1] += 0.5          # 0.5 m further from the arm (x) ...
+        path[:, 2] *= -1.0         # ... walking the other way (y mirrored, heading too)
+        path[:, 3] *= -1.0
+        hand = None if sc.right_hand is None else sc.right_hand * np.array([1.0, 1.0, -1.0, 1.0]) + [0, 0.5, 0, 0]
+        sc.others = [(path, hand)]
+    if not case.fixtures:
+        sc.obstacles = []
+    return sc
+
+
+class NativeClock:
+    """While installed (`with NativeClock() as clock:`), `clock.total` accumulates the seconds
+    spent in native calls made from Python: each numba kernel of jssa.compiled and
+    jssa.compiled_plan, pinocchio's kinematics, derivatives and distance algorithms, and piqp's
+    setup, update and solve. Install it after `jssa.compiled.warm_up()`: a kernel compiled while
+    it is installed would see the timing wrappers as its callees."""
+
+    PINOCCHIO = ("framesForwardKinematics", "forwardKinematics", "updateGeometryPlacements", "computeDistances",
+                 "computeDistance", "computeForwardKinematicsDerivatives", "getPointClassicAccelerationDerivatives",
+                 "getVelocity", "getAcceleration", "computeFrameJacobian", "computeJointJacobians",
+                 "getJointJacobian")
+    PIQP = ("setup", "update", "solve")
+
+    def __init__(self):
+        self.total = 0.0
+        self._saved: list = []
+
+    def _timed(self, f):
+        perf = time.perf_counter
+
+        def timed(*args, **kwargs):
+            t0 = perf()
+            try:
+                return f(*args, **kwargs)
+            finally:
+                self.total += perf() - t0
+        return timed
+
+    def __enter__(self) -> "NativeClock":
+        from numba.core.registry import CPUDispatcher
+
+        from . import compiled, compiled_plan
+
+        targets = [(m, n) for m in (compiled, compiled_plan) for n, v in vars(m).items()
+                   if isinstance(v, CPUDispatcher)]
+        targets += [(pin, n) for n in self.PINOCCHIO] + [(piqp.DenseSolver, n) for n in self.PIQP]
+        for owner, name in targets:
+            f = getattr(owner, name)
+            self._saved.append((owner, name, f))
+            setattr(owner, name, self._timed(f))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for owner, name, f in reversed(self._saved):
+            setattr(owner, name, f)
+        self._saved.clear()
+
+
+class _MarkingTime:
+    """Stands for the `time` module in jssa.controller while a run is timed: each perf_counter()
+    of `Controller.step` (its start, the safety step's start and end, its end) also notes the
+    native clock's total, so that the native time inside the safety step is known."""
+
+    def __init__(self, clock: NativeClock):
+        self.clock, self.marks = clock, []
+
+    def perf_counter(self) -> float:
+        self.marks.append(self.clock.total)
+        return time.perf_counter()
 
 
 def _stats(x_us: np.ndarray) -> dict:
@@ -48,127 +167,101 @@ def _timed(log: list, f):
 
 
 def steps_recorded(min_steps: int, tau: float = TAU) -> int:
-    """How many ticks `record_steps` runs for `min_steps`: whole rounds of the scenarios."""
+    """How many ticks a case runs per backend for `min_steps`: whole rounds of the scenarios."""
     per_round = sum(int(round(load_scenario(name).duration / tau)) for name in SCENARIOS)
     return max(1, math.ceil(min_steps / per_round)) * per_round if per_round else 0
 
 
-def record_steps(algo: str, min_steps: int, tau: float = TAU, robot: RobotModel | None = None, paper: bool = False,
-                 backend: str = "compiled", progress: ProgressOption = False):
-    """Run the shipped scenarios (repeatedly) until `min_steps` ticks: per-tick step times, the
-    states the floor replays, which ticks planned and the time of the planning in them
-    (`paper`: the paper's filter instead of the guard; `backend`: the guard's and the planner's
-    compiled or reference paths; `progress`: a bar of the ticks, `jssa.progress`, counted between
-    ticks, outside the times the controller takes)."""
-    robot = robot or RobotModel()
-    safety, whole, states, planning, plan_time = [], [], [], [], []
-    with counting(progress, steps_recorded(min_steps, tau), "bench", "tick") as bar:
-        while len(safety) < min_steps:
-            for name in SCENARIOS:
-                sc = load_scenario(name)
-                ctrl = controller_for(sc, robot, algo, default_params(algo, paper), tau, paper=paper, backend=backend)
-                ctrl.task.plan = _timed(plan_time, ctrl.task.plan)
-                ctrl.planner.stop = _timed(plan_time, ctrl.planner.stop)
-                ctrl._plan_is_clear = _timed(plan_time, ctrl._plan_is_clear)
-                for i in range(int(round(sc.duration / tau))):
-                    q, dq, ddq = ctrl.q.copy(), ctrl.dq.copy(), ctrl.ddq.copy()
+class _Run:
+    """One backend's figures over a case's ticks (us)."""
+
+    def __init__(self):
+        self.safety, self.whole, self.floor, self.planning, self.plan_time = [], [], [], [], []
+        self.active = 0
+
+    def add_scenario(self, sc: Scenario, case: Case, robot: RobotModel, tau: float, backend: str, bar) -> None:
+        ctrl = controller_for(sc, robot, case.algo, default_params(case.algo, case.paper), tau,
+                              constraints=case.constraints, paper=case.paper, backend=backend)
+        plan_time = self.plan_time
+        ctrl.task.plan = _timed(plan_time, ctrl.task.plan)
+        ctrl.planner.stop = _timed(plan_time, ctrl.planner.stop)
+        ctrl._plan_is_clear = _timed(plan_time, ctrl._plan_is_clear)
+        poses = sc.pose_track(np.arange(int(round(sc.duration / tau))) * tau)
+        with NativeClock() as clock:
+            marking = _MarkingTime(clock)
+            controller_module.time = marking
+            try:
+                for pose in poses:
                     plans = ctrl.host_replans + ctrl.plans_held + ctrl.internal_replans
                     plan_time.append(0.0)
-                    tick = ctrl.step(sc.human_pose(i * tau))
-                    safety.append(tick.safety_time_s)
-                    whole.append(tick.step_time_s)
-                    planning.append(ctrl.host_replans + ctrl.plans_held + ctrl.internal_replans > plans)
-                    states.append((q, dq, ddq, tick.human_segments, tick.pair.joint_id, tick.pair.point_in_joint,
-                                   tick.active))
+                    n = len(marking.marks)
+                    tick = ctrl.step(pose)
+                    m = marking.marks[n:]
+                    assert len(m) == 4, "Controller.step reads the clock four times"
+                    self.floor.append(m[2] - m[1])
+                    self.safety.append(tick.safety_time_s)
+                    self.whole.append(tick.step_time_s)
+                    self.planning.append(ctrl.host_replans + ctrl.plans_held + ctrl.internal_replans > plans)
+                    self.active += bool(tick.active)
                     bar.update()
-    return (np.array(safety) * 1e6, np.array(whole) * 1e6, states, robot, ctrl, np.array(planning, dtype=bool),
-            np.array(plan_time) * 1e6)
+            finally:
+                controller_module.time = time
+
+    def figures(self, tau: float) -> dict:
+        safety, whole, floor = (np.array(x) * 1e6 for x in (self.safety, self.whole, self.floor))
+        planning, plan_time = np.array(self.planning, dtype=bool), np.array(self.plan_time) * 1e6
+        return {
+            "safety_step_us": _stats(safety), "tick_us": _stats(whole), "native_floor_us": _stats(floor),
+            "safety_step_median_us": float(np.median(safety)),
+            "safety_step_p99_us": float(np.percentile(safety, 99)),
+            "whole_tick_p99_us": float(np.percentile(whole, 99)),
+            "native_floor_median_us": float(np.median(floor)),
+            "step_over_floor": float(np.median(safety) / max(np.median(floor), 1e-9)),
+            "active_share": self.active / max(len(self.safety), 1),
+            "realtime_factor": float(tau * 1e6 / np.mean(whole)),
+            **_planning_stats(whole, planning, plan_time),
+        }
 
 
-def native_floor(states, robot: RobotModel, ctrl) -> np.ndarray:
-    """Per recorded state, the time (us) of the library calls of one step alone."""
-    model, data = robot.model, robot.data
-    dist = ctrl.distance
-    gm, gd = dist.geom_model, dist.geom_data
-    placements = []
-    for _, _, _, seg, _, _, _ in states:  # the human placements, built outside the timing
-        placements.append([pin.SE3(pin.Quaternion.FromTwoVectors(np.array([0.0, 0.0, 1.0]), b - a)
-                                   if np.linalg.norm(b - a) > 1e-12 else pin.Quaternion(1, 0, 0, 0), 0.5 * (a + b))
-                           for a, b in seg])
-    qp = ctrl.filter.qp.qp
-    place = pin.SE3.Identity()
-    out = np.empty(len(states))
-    oMg = gd.oMg
-    human = dist.human_geoms
-    perf = time.perf_counter
-    for k, (q, dq, ddq, _, joint, point, active) in enumerate(states):
-        place.translation = point
-        P = placements[k]
-        t0 = perf()
-        pin.framesForwardKinematics(model, data, q)
-        pin.updateGeometryPlacements(model, data, gm, gd)
-        for g, M in zip(human, P):
-            oMg[g] = M
-        pin.computeDistances(gm, gd)
-        pin.computeForwardKinematicsDerivatives(model, data, q, dq, ddq)
-        pin.getPointClassicAccelerationDerivatives(model, data, joint, place, pin.LOCAL_WORLD_ALIGNED)
-        if active:
-            qp.solve()
-        out[k] = perf() - t0
-    return out * 1e6
-
-
-def bench(min_steps: int = 20000, algos=("jssa", "ssa"), tau: float = TAU, progress: ProgressOption = None) -> dict:
-    """Step-time distributions for each algorithm, the native floor and their ratio; jssa (the
-    guard, compiled) also with the guard's Python reference step (`jssa-reference`) and as the
-    paper's filter (`jssa-paper`), side by side in the same run. `progress`: one bar of the
-    recorded ticks of every run on standard error (`jssa.progress`)."""
+def bench(min_steps: int = 20000, cases=CASE_NAMES, tau: float = TAU, progress: ProgressOption = None) -> dict:
+    """Per case (`CASES`, by name): the compiled step's figures, the reference's in the same run
+    under "reference", and their ratios. `progress`: one bar of every run's ticks on standard
+    error (`jssa.progress`)."""
     from .compiled import warm_up
 
-    warm_up()  # the kernels loaded from their disk cache before anything is timed
-    result: dict = {"tau_s": tau, "algorithms": {}}
+    unknown = [c for c in cases if c not in CASE_NAMES]
+    if unknown:
+        raise ValueError(f"unknown bench case {unknown[0]!r}: choose from {', '.join(CASE_NAMES)}")
+    warm_up()  # the kernels loaded from their disk cache before anything is timed (and before NativeClock)
     robot = RobotModel()
-    runs = [(a, False, "compiled") for a in algos]
-    if "jssa" in algos:
-        runs += [("jssa", False, "reference"), ("jssa", True, "compiled")]
-    with counting(progress, len(runs) * steps_recorded(min_steps, tau), "bench", "tick") as bar:
-        for algo, paper, backend in runs:
-            name = "jssa-paper" if paper else f"{algo}-reference" if backend == "reference" else algo
-            bar.set_postfix_str(name, refresh=False)
-            safety, whole, states, robot, ctrl, planning, plan_time = record_steps(algo, min_steps, tau, robot, paper,
-                                                                                   backend, bar)
-            floor = native_floor(states, robot, ctrl)
-            # headless speed: simulated time over wall time of the ticks alone
-            result["algorithms"][name] = {
-                "safety_step_us": _stats(safety),
-                "tick_us": _stats(whole),
-                "native_floor_us": _stats(floor),
-                "ratio_median": float(np.median(safety) / np.median(floor)),
-                "active_share": float(np.mean([s[-1] for s in states])),
-                "realtime_factor": float(tau * 1e6 / np.mean(whole)),
-                "safety_step_median_us": float(np.median(safety)),
-                "safety_step_p99_us": float(np.percentile(safety, 99)),
-                "whole_tick_p99_us": float(np.percentile(whole, 99)),
-                "native_floor_median_us": float(np.median(floor)),
-                "step_over_floor": float(np.median(safety) / np.median(floor)),
-                **_planning_stats(whole, planning, plan_time),
-            }
-    algos_out = result["algorithms"]
-    if "jssa-reference" in algos_out:  # the guard's compiled step against its Python reference, one run
-        ref = algos_out["jssa-reference"]["safety_step_median_us"]
-        algos_out["jssa"]["reference_safety_step_median_us"] = ref
-        algos_out["jssa"]["speedup_vs_reference"] = ref / algos_out["jssa"]["safety_step_median_us"]
-        fast, slow = algos_out["jssa"], algos_out["jssa-reference"]
-        if fast["planning_ticks"] and slow["planning_ticks"]:
-            for key in ("planning_tick_median_us", "planning_tick_p99_us", "planning_median_us", "planning_p99_us"):
-                fast[f"reference_{key}"] = slow[key]
-            fast["planning_speedup_vs_reference"] = slow["planning_median_us"] / max(fast["planning_median_us"], 1e-9)
+    chosen = [c for c in CASES if c.name in cases]
+    rounds = steps_recorded(min_steps, tau) // max(1, steps_recorded(1, tau))
+    result: dict = {"tau_s": tau, "cases": {}}
+    with counting(progress, len(chosen) * len(BACKENDS) * steps_recorded(min_steps, tau), "bench", "tick") as bar:
+        for case in chosen:
+            bar.set_postfix_str(case.name, refresh=False)
+            runs = {b: _Run() for b in BACKENDS}
+            for _ in range(rounds):
+                for name in SCENARIOS:
+                    sc = case_scenario(name, case)
+                    for backend in BACKENDS:     # side by side: the same scenario, one after the other
+                        runs[backend].add_scenario(sc, case, robot, tau, backend, bar)
+            fast, slow = runs["compiled"].figures(tau), runs["reference"].figures(tau)
+            fast.update({"what": case.what, "reference_safety_step_median_us": slow["safety_step_median_us"],
+                         "speedup_vs_reference": slow["safety_step_median_us"] / fast["safety_step_median_us"],
+                         "reference_whole_tick_p99_us": slow["whole_tick_p99_us"],
+                         "reference_realtime_factor": slow["realtime_factor"], "reference": slow})
+            if fast["planning_ticks"] and slow["planning_ticks"]:
+                fast["reference_planning_tick_p99_us"] = slow["planning_tick_p99_us"]
+                fast["planning_speedup_vs_reference"] = slow["planning_median_us"] / max(fast["planning_median_us"],
+                                                                                          1e-9)
+            result["cases"][case.name] = fast
     return result
 
 
 def _planning_stats(whole: np.ndarray, planning: np.ndarray, plan_time: np.ndarray) -> dict:
     """The planning ticks' whole tick and the planning in them (us), the other ticks' for
-    comparison, and the whole tick's p99 against a quarter of tau (the 1 kHz budget's share)."""
+    comparison."""
     out = {"planning_ticks": int(planning.sum()), "planning_share": float(planning.mean())}
     if planning.any():
         out.update({
@@ -185,30 +278,26 @@ def _planning_stats(whole: np.ndarray, planning: np.ndarray, plan_time: np.ndarr
 
 
 def format_bench(result: dict) -> str:
-    lines = [f"tau = {result['tau_s'] * 1e3:g} ms",
-             f"{'algo':10s} {'what':16s} {'median':>8s} {'p99':>8s} {'max':>8s}   (us)"]
-    for algo, r in result["algorithms"].items():
-        for key, label in (("safety_step_us", "safety step"), ("tick_us", "whole tick"), ("native_floor_us", "native floor")):
-            s = r[key]
-            lines.append(f"{algo:10s} {label:16s} {s['median']:8.1f} {s['p99']:8.1f} {s['max']:8.1f}")
-        if "planning_tick_us" in r:
-            for key, label in (("planning_tick_us", "planning tick"), ("planning_us", "- its planning"),
-                               ("other_tick_us", "other ticks")):
-                if key not in r:       # (every tick planned: no other ticks)
-                    continue
-                st = r[key]
-                lines.append(f"{algo:10s} {label:16s} {st['median']:8.1f} {st['p99']:8.1f} {st['max']:8.1f}   "
-                             f"({st['n']} ticks)")
-        if "planning_speedup_vs_reference" in r:
-            lines.append(f"{algo:10s} compiled planning {r['planning_speedup_vs_reference']:.1f}x faster than the Python "
-                         f"reference (median {r['reference_planning_median_us']:.0f} us; its planning ticks "
-                         f"{r['reference_planning_tick_median_us']:.0f} / {r['reference_planning_tick_p99_us']:.0f} us "
-                         f"median / p99), same run")
-        if "speedup_vs_reference" in r:
-            lines.append(f"{algo:10s} compiled step {r['speedup_vs_reference']:.1f}x faster than the Python reference "
-                         f"(median {r['reference_safety_step_median_us']:.0f} us), same run")
-        lines.append(f"{algo:10s} step / floor (median) = {r['ratio_median']:.2f}; filter active on "
-                     f"{100 * r['active_share']:.0f}% of ticks; {r['realtime_factor']:.0f}x real time "
-                     f"(ticks only); budget per tick {result['tau_s'] * 1e6:.0f} us, whole tick p99 "
-                     f"{r['whole_tick_p99_us']:.0f} us against a quarter of it ({result['tau_s'] * 0.25e6:.0f} us)")
+    tau_us = result["tau_s"] * 1e6
+    lines = [f"tau = {result['tau_s'] * 1e3:g} ms; every figure in us; compiled, and the Python reference "
+             f"(--backend reference) of the same ticks in the same run",
+             f"{'case':15s} {'what':17s} {'median':>8s} {'p99':>8s} {'max':>8s}"]
+    for name, r in result["cases"].items():
+        lines.append(f"{name}: {r['what']}")
+        rows = [("safety step", r["safety_step_us"]), ("native floor", r["native_floor_us"]),
+                ("whole tick", r["tick_us"])]
+        rows += [(label, r[key]) for key, label in (("planning_tick_us", "planning tick"),
+                                                    ("planning_us", "- its planning")) if key in r]
+        ref = r["reference"]
+        rows += [("ref safety step", ref["safety_step_us"]), ("ref whole tick", ref["tick_us"])]
+        if "planning_tick_us" in ref:
+            rows.append(("ref planning tick", ref["planning_tick_us"]))
+        for label, s in rows:
+            lines.append(f"{'':15s} {label:17s} {s['median']:8.1f} {s['p99']:8.1f} {s['max']:8.1f}")
+        lines.append(f"{'':15s} compiled {r['speedup_vs_reference']:.1f}x faster than the reference (safety step "
+                     f"median); step / native floor {r['step_over_floor']:.1f}; {r['realtime_factor']:.0f}x real "
+                     f"time (reference {r['reference_realtime_factor']:.0f}x); whole tick p99 "
+                     f"{r['whole_tick_p99_us']:.0f} (reference {r['reference_whole_tick_p99_us']:.0f}) against a "
+                     f"quarter of tau, {tau_us / 4:.0f}; filter active on {100 * r['active_share']:.0f}% of ticks, "
+                     f"{r['planning_ticks']} planning ticks")
     return "\n".join(lines)

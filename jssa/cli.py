@@ -5,7 +5,7 @@
              [--eta F] [--record PATH.rrd] [--json PATH] [--stream-motion HOST:PORT] [--humans FILE.mcap]
     jssa sweep SCENARIO --lambda1 6 7 8 --lambda2 6 7 8 [--json PATH] [--markdown PATH]
     jssa compare SCENARIO --algos jssa ssa none [--png DIR] [--json PATH] [--markdown PATH]
-    jssa bench [--steps N] [--tau S] [--json PATH]
+    jssa bench [--steps N] [--cases CASE ...] [--tau S] [--json PATH]
     jssa campaign --episodes N --algos jssa ssa none [--workers K] [--seed S] [--vmax V] [--constraints single|all] [--json PATH]
     jssa verify-index [--lambda1 F --lambda2 F] [--samples N] [--grid] [--json PATH]
     jssa report [--out docs]
@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .bench import CASE_NAMES, CASES
 from .dynamics import TAU
 from .safety import BOUND_CREDITS, BOUND_RATES, IndexParams, InvalidParameter
 from .guard import default_params
@@ -257,7 +258,7 @@ def _compare(args) -> int:
 def _bench(args) -> int:
     from .bench import bench, format_bench
 
-    result = bench(min_steps=args.steps, algos=args.algos, tau=args.tau)
+    result = bench(min_steps=args.steps, cases=args.cases, tau=args.tau)
     print(format_bench(result))
     _write(args.json, json.dumps(result, indent=2) + "\n", "figures")
     return 0
@@ -406,8 +407,10 @@ def build_parser() -> argparse.ArgumentParser:
     cp.set_defaults(func=_compare)
 
     bn = sub.add_parser("bench", help="step latency (median, p99, max) against the native library floor")
-    bn.add_argument("--steps", type=_count(1), default=20000, help="at least this many steps per algorithm")
-    bn.add_argument("--algos", nargs="+", choices=[a for a in ALGORITHMS if a != "none"], default=["jssa", "ssa"])
+    bn.add_argument("--steps", type=_count(1), default=20000,
+                    help="at least this many steps per case and backend (whole rounds of the shipped scenarios)")
+    bn.add_argument("--cases", nargs="+", choices=CASE_NAMES, default=list(CASE_NAMES), metavar="CASE",
+                    help="which cases (default: all): " + "; ".join(f"{c.name}: {c.what}" for c in CASES))
     bn.add_argument("--tau", type=_real(0.0, 0.1, above=True, unit="s"), default=TAU, help=f"sample time in s (default {TAU:g}; 0.001: the 1 kHz interface)")
     bn.add_argument("--json", metavar="PATH", type=_output_file, default=None)
     bn.set_defaults(func=_bench)

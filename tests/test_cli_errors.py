@@ -81,6 +81,7 @@ JSSA_CASES = [
     (["bench", "--tau", "0"], "--tau"),
     (["bench", "--tau", "nan"], "--tau"),
     (["bench", "--json", "{d}/plain/b.json"], "--json"),
+    (["bench", "--cases", "guard", "fastest"], "--cases"),
     # campaign
     (["campaign", "--episodes", "0"], "--episodes"),
     (["campaign", "--workers", "0"], "--workers"),

@@ -105,10 +105,10 @@ def test_verify_index_and_its_grid_draw_their_bars_and_print_the_same(capsys):
 def test_bench_draws_one_bar_of_every_runs_ticks(monkeypatch, capsys, short):
     import jssa.bench
 
-    monkeypatch.setattr(jssa.bench, "SCENARIOS", (str(short),))  # 150 ticks a run
-    argv = ["bench", "--steps", "1", "--algos", "ssa"]
+    monkeypatch.setattr(jssa.bench, "SCENARIOS", (str(short),))  # 150 ticks a run, each backend
+    argv = ["bench", "--steps", "1", "--cases", "ssa"]
     out_tty, err_tty = run_main(argv, capsys, tty=True)
-    assert "bench" in err_tty and "150/150" in err_tty and "tick" in err_tty and "ssa" in err_tty
+    assert "bench" in err_tty and "300/300" in err_tty and "tick" in err_tty and "ssa" in err_tty
     out, err = run_main(argv, capsys, tty=False)
     assert err == ""
     for text in (out, out_tty):  # (the times differ from run to run: the same lines, no bar)
