@@ -127,6 +127,7 @@ class SSMFilter(SafetyFilter):
     """
 
     name = "ssm"
+    needs_bounds = True
 
     def __init__(self, robot: RobotModel, params: IndexParams, tau: float, ssm: SSMParams | None = None):
         super().__init__(robot, params, tau)
@@ -166,7 +167,7 @@ class SSMFilter(SafetyFilter):
         if not (human or self.ssm.static_obstacles):
             return self.params.d_min - pair.distance, 0.0, 0.0, 0.0
         if pk is None:
-            pk = self.robot.point_kinematics(q, dq, ddq, pair.joint_id, pair.point_in_joint)
+            pk = self._point(q, dq, ddq, pair.joint_id, pair.point_in_joint)
         T_s, S_s = self.stopping_time_and_distance(dq, ddq, pk.J)
         px, py, pz = (pair.agent_point - pk.p).tolist()     # M -> H
         rho = math.sqrt(px * px + py * py + pz * pz)
@@ -178,9 +179,11 @@ class SSMFilter(SafetyFilter):
     def apply(self, x: FilterInput) -> FilterOutput:
         """One tick with the other pairs within `x.activation` (`candidate_pairs`) as `others`."""
         others = self.candidate_pairs(x.distance, x.human_segments, x.human_velocity, x.activation)
-        return self(x.q, x.dq, x.ddq, x.u_nom, x.pair, others)
+        return self(x.q, x.dq, x.ddq, x.u_nom, x.pair, others, bounds=x.bounds)
 
-    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair, others: list[CriticalPair] = ()) -> FilterOutput:
+    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair, others: list[CriticalPair] = (),
+                 bounds=None) -> FilterOutput:
+        """`bounds`: U as (lo, hi), or None (computed here)."""
         s, lim, tau = self.ssm, self.robot.limits, self.tau
         pk, delta = self._kinematics(q, dq, ddq, pair)
         _, d_dot, d_ddot = distance_derivatives(delta, pair.radius_sum)
@@ -208,7 +211,7 @@ class SSMFilter(SafetyFilter):
                 self.stopping = False
         elif phi > 0.0:
             self.stopping, self.trigger_human, self.trigger_sp = True, human, S_p
-        lo, hi = admissible_jerk(ddq, lim, tau, q, dq)
+        lo, hi = admissible_jerk(ddq, lim, tau, q, dq) if bounds is None else bounds
         if self.stopping:
             u = np.clip(brake_jerk(dq, ddq, lim.acceleration, lim.jerk, tau, self._u), lo, hi)
             active = True

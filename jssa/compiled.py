@@ -328,6 +328,70 @@ def capsule_end_kinematics(chain: SerialChain, caps: np.ndarray, q, dq, ddq) -> 
                                    np.asarray(ddq, float))
 
 
+@njit(cache=True, nogil=True)
+def _point_kinematics(parent, Rp, pp, axis, v_index, support, k, E, q, dq, ddq):
+    """[p, v, a, drift, J (3 n)] of the point E (in joint k's frame) at (q, dq, ddq): (12 + 3 n,)."""
+    n = dq.shape[0]
+    R, motion, rot, Jw = _workspace(parent.shape[0], n)
+    _chain(parent, Rp, pp, axis, v_index, q, dq, ddq, R, motion, rot)
+    O = motion[0]
+    out = np.empty(12 + 3 * n)
+    x0 = R[k, 0, 0] * E[0] + R[k, 0, 1] * E[1] + R[k, 0, 2] * E[2] + O[k, 0]
+    x1 = R[k, 1, 0] * E[0] + R[k, 1, 1] * E[1] + R[k, 1, 2] * E[2] + O[k, 1]
+    x2 = R[k, 2, 0] * E[0] + R[k, 2, 1] * E[1] + R[k, 2, 2] * E[2] + O[k, 2]
+    _point(k, x0, x1, x2, support, v_index, dq, ddq, motion, Jw, out)
+    return out
+
+
+def point_kinematics(chain: SerialChain, q, dq, ddq, joint_id: int, point_in_joint) -> tuple:
+    """`RobotModel.point_kinematics` (eq. 10) compiled: (p, v, a, J, drift) of the point
+    `point_in_joint` (m, in joint `joint_id`'s frame) at (q, dq, ddq) (rad, rad/s, rad/s^2)."""
+    c = chain
+    out = _point_kinematics(c.parent, c.R_placement, c.p_placement, c.axis, c.v_index, c.support, joint_id,
+                            np.asarray(point_in_joint, dtype=float), q, dq, ddq)
+    return out[0:3], out[3:6], out[6:9], out[12:].reshape(3, -1), out[9:12]
+
+
+# ---- the admissible jerk box U (jssa.safety.admissible_jerk) ---------------------------------
+@njit(cache=True, nogil=True)
+def _admissible_jerk(q, dq, ddq, jmax, amax, tau, C, lo, hi):
+    """`jssa.safety.admissible_jerk` with the joint-limit indices of `jssa.joint_limits.TickBounds`,
+    whose (4, n) coefficient rows are stacked in C (8, 4, n): c_q, c_v, c_a, c_0, d_v, d_a,
+    inv_gain, decay. The same operations in the same order, per joint."""
+    for i in range(q.shape[0]):
+        h = min(jmax[i], max((amax[i] - ddq[i]) / tau, -jmax[i]))
+        l = max(-jmax[i], min((-amax[i] - ddq[i]) / tau, h))
+        u = np.empty(4)
+        for r in range(4):
+            now = C[0, r, i] * q[i] + C[1, r, i] * dq[i] + C[2, r, i] * ddq[i] + C[3, r, i]
+            free = now + C[4, r, i] * dq[i] + C[5, r, i] * ddq[i]
+            u[r] = (max(now, 0.0) * C[7, r, i] - free) * C[6, r, i]
+        h = max(min(h, min(u[0], u[2])), l)
+        lo[i] = min(max(l, max(u[1], u[3])), h)
+        hi[i] = h
+
+
+class JerkBox:
+    """U, the admissible jerk box of one robot's limits at one tau (`jssa.safety.admissible_jerk`
+    with the joint-limit indices), compiled: `box(q, dq, ddq) -> (lo, hi)` (rad/s^3)."""
+
+    def __init__(self, limits, tau: float):
+        from .joint_limits import TickBounds
+        from .safety import joint_limit_index
+
+        b = TickBounds(limits, tau, joint_limit_index(limits))
+        self.C = np.ascontiguousarray(np.stack([b.c_q, b.c_v, b.c_a, b.c_0, b.d_v, b.d_a, b.inv_gain, b.decay]),
+                                      dtype=float)
+        self.jmax = np.asarray(limits.jerk, dtype=float)
+        self.amax = np.asarray(limits.acceleration, dtype=float)
+        self.tau = float(tau)
+
+    def __call__(self, q, dq, ddq) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = np.empty(q.shape[0]), np.empty(q.shape[0])
+        _admissible_jerk(q, dq, ddq, self.jmax, self.amax, self.tau, self.C, lo, hi)
+        return lo, hi
+
+
 # ---- every robot x person pair (jssa.guard.person_pairs) ------------------------------------
 @njit(cache=True, nogil=True)
 def _person_pairs(K, caps, cap_radius, segs, vels, h_radii, tau):
@@ -440,6 +504,60 @@ def _jssa_rows(idx, delta, Delta, v_H, radius, BJ, phi, d, d_dot, d_min, l1, l2,
             for i in range(9):
                 acc += grad[i] * BJ[k, i, c]
             L[row, c] = -acc
+
+
+@njit(cache=True, nogil=True)
+def _critical_row(parent, Rp, pp, axis, v_index, support, k, E, q, dq, ddq, H, v_H, radius, P, credit_robot,
+                  rate_closing):
+    """`jssa.safety.JSSAFilter.constraint_row` of one pair, the point E of body k against the
+    agent point H moving at v_H: [L (n) | S | phi | d-dot | d-ddot | delta (9)]."""
+    d_min, l1, l2, eta, kappa, tau, rho_min = P[0], P[1], P[2], P[3], P[4], P[5], P[6]
+    n = dq.shape[0]
+    K = _point_kinematics(parent, Rp, pp, axis, v_index, support, k, E, q, dq, ddq)
+    delta = np.empty((1, 9))
+    Delta = np.empty((1, 9))
+    BJ = np.empty((1, 9, n))
+    t2, t3 = 0.5 * tau * tau, tau * tau * tau / 6.0
+    for x in range(3):
+        dp, dv, aM, dr = K[x] - H[x], K[3 + x] - v_H[x], K[6 + x], K[9 + x]
+        delta[0, x], delta[0, 3 + x], delta[0, 6 + x] = dp, dv, aM
+        Delta[0, x] = dp + tau * dv + t2 * aM + t3 * dr          # (11): A^C M_k + B^C drift - H_{k+1}
+        Delta[0, 3 + x] = dv + tau * aM + t2 * dr
+        Delta[0, 6 + x] = aM + tau * dr
+        for c in range(n):
+            Jx = K[12 + x * n + c]
+            BJ[0, x, c], BJ[0, 3 + x, c], BJ[0, 6 + x, c] = t3 * Jx, t2 * Jx, tau * Jx
+    fig = np.empty((4, 1))
+    _, fig[0, 0], fig[1, 0], fig[2, 0] = _derivatives(delta[0, 0], delta[0, 1], delta[0, 2], delta[0, 3], delta[0, 4],
+                                                      delta[0, 5], delta[0, 6], delta[0, 7], delta[0, 8], radius,
+                                                      rho_min)
+    d, d_dot, d_ddot = fig[0, 0], fig[1, 0], fig[2, 0]
+    fig[3, 0] = d_min * d_min - d * d - l1 * d_dot - l2 * d_ddot          # (6)
+    out = np.empty(n + 13)
+    radii = np.full(1, radius)
+    vh = np.empty((1, 3))
+    vh[0, 0], vh[0, 1], vh[0, 2] = v_H[0], v_H[1], v_H[2]
+    L = out[:n].reshape(1, n)
+    S = out[n:n + 1]
+    _jssa_rows(np.zeros(1, dtype=np.int64), delta, Delta, vh, radii, BJ, fig[3], fig[0], fig[1], d_min, l1, l2, eta,
+               kappa, credit_robot, rate_closing, tau, rho_min, L, S)
+    out[n + 1], out[n + 2], out[n + 3] = fig[3, 0], d_dot, d_ddot
+    out[n + 4:] = delta[0]
+    return out
+
+
+def critical_row(chain: SerialChain, q, dq, ddq, pair, p, tau: float) -> tuple:
+    """`jssa.safety.JSSAFilter.constraint_row` compiled: (L, S, phi, d-dot, d-ddot, delta) of the
+    CriticalPair `pair` at (q, dq, ddq) with the index parameters p (the switching bound of
+    `index_bound` with p's credit and rate)."""
+    c = chain
+    P = np.array([p.d_min, p.lambda1, p.lambda2, p.eta, p.kappa, tau, RHO_MIN])
+    out = _critical_row(c.parent, c.R_placement, c.p_placement, c.axis, c.v_index, c.support, pair.joint_id,
+                        np.asarray(pair.point_in_joint, dtype=float), q, dq, ddq,
+                        np.asarray(pair.agent_point, dtype=float), np.asarray(pair.agent_velocity, dtype=float),
+                        float(pair.radius_sum), P, p.credit == "robot", p.rate == "closing")
+    n = dq.shape[0]
+    return out[:n], float(out[n]), float(out[n + 1]), float(out[n + 2]), float(out[n + 3]), out[n + 4:]
 
 
 # ---- the braking shield (jssa.shield, jssa.braking) ------------------------------------------
@@ -972,7 +1090,7 @@ def guard_rows(chain: SerialChain, caps, q, dq, ddq, human_segments, human_veloc
 def warm_up() -> float:
     """Compile the kernels, or load them from the disk cache: the planner's (`jssa.compiled_plan`),
     then a few guarded ticks of the FANUC with a person near (the receiving hand and a table
-    included). Returns the seconds it took: tens of seconds the first time after an install,
+    included) and two of the paper's filter. Returns the seconds it took: tens of seconds the first time after an install,
     under a second after."""
     import time
 
@@ -991,6 +1109,10 @@ def warm_up() -> float:
                           start=np.radians([0, 30, -10, 0, -60, 0]))
         for x in (2.0, 0.7, 0.5, 0.4):
             tick = ctrl.step(HumanPose(x, 0.0, math.pi, right_hand=np.array([x - 0.3, 0.2, 1.1])))
+    # the paper's filter: its critical point's row and U (jssa.safety.JSSAFilter.constraint_row)
+    paper = Controller(RobotModel(), "home", ControllerConfig(paper=True), [table], start=np.radians([0, 30, -10, 0, -60, 0]))
+    for x in (2.0, 0.5):
+        paper.step(HumanPose(x, 0.0, math.pi))
     # the shield's brake path (its kernel runs only once a brake can come near a person: d_person
     # 0 makes it run here) and its clearance of a path, which the ticks above need not reach
     shield = ctrl.shield

@@ -46,7 +46,8 @@ def controller_filter(name: str, robot: RobotModel, params: IndexParams, tau: fl
     - jssa, `paper`, `constraints` = all: the multi-pair JSSA (rows for pairs within `activation`, m);
     - otherwise the paper's filter or baseline of FILTERS, and no shield.
 
-    `chain`: the robot's compiled chain for the guard and shield (None: the Python reference);
+    `chain`: the robot's compiled chain for the guard and shield, and for every filter's critical
+    point kinematics (None: the Python reference);
     `task`: the controller's task, told to the filter (`SafetyFilter.set_task`). Raises InvalidParameter for an unknown name or constraints (nothing is built then)."""
     if constraints not in CONSTRAINTS:
         raise InvalidParameter(f"constraints = {constraints!r}: choose single or all")
@@ -58,5 +59,6 @@ def controller_filter(name: str, robot: RobotModel, params: IndexParams, tau: fl
         f, shield = MultiJSSAFilter(robot, params, tau, activation), None
     else:
         f, shield = make_filter(name, robot, params, tau), None
+    f.compile_kinematics(chain)
     f.set_task(task)
     return f, shield

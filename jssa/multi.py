@@ -115,13 +115,15 @@ class MultiJSSAFilter(JSSAFilter):
     def apply(self, x: FilterInput) -> FilterOutput:
         """One tick with `candidate_pairs` (within `x.activation`, or phi >= 0 possible) as `others`."""
         others = self.candidate_pairs(x.distance, x.human_segments, x.human_velocity, x.activation)
-        return self(x.q, x.dq, x.ddq, x.u_nom, x.pair, others)
+        return self(x.q, x.dq, x.ddq, x.u_nom, x.pair, others, bounds=x.bounds)
 
-    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair, others: list[CriticalPair] = ()) -> FilterOutput:
+    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair, others: list[CriticalPair] = (),
+                 bounds=None) -> FilterOutput:
         """The critical pair's row and one for every other pair closer than `activation` or with
-        phi >= 0 (`others`: the candidates, e.g. from `candidate_pairs`)."""
+        phi >= 0 (`others`: the candidates, e.g. from `candidate_pairs`); `bounds`: U as (lo, hi),
+        or None (computed here)."""
         L0, S0, phi, d_dot, d_ddot, delta = self.constraint_row(q, dq, ddq, pair)
-        lo, hi = admissible_jerk(ddq, self.robot.limits, self.tau, q, dq)
+        lo, hi = admissible_jerk(ddq, self.robot.limits, self.tau, q, dq) if bounds is None else bounds
         Ls, Ss, ds = [L0], [S0], [pair.distance]
         for other in others:
             L, S, phi_other, *_ = self.constraint_row(q, dq, ddq, other)

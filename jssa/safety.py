@@ -23,7 +23,7 @@ import piqp
 from .dynamics import cartesian_transition
 from .geometry import CriticalPair, DistanceModel
 from .joint_limits import JointLimitIndex, joint_limit_jerk_bounds
-from .robot import Limits, RobotModel
+from .robot import Limits, PointKinematics, RobotModel
 
 RHO_MIN = 1e-6
 """Smallest centre-line distance used in a division (m); below it the direction is undefined."""
@@ -397,6 +397,8 @@ class SafetyFilter:
     """Common part: the critical point's kinematics and the relative state at x_k."""
 
     name = "none"
+    needs_bounds = False
+    """Whether `apply` uses U (`FilterInput.bounds`): the controller then computes it for the filter."""
 
     def __init__(self, robot: RobotModel, params: IndexParams, tau: float):
         self.robot = robot
@@ -405,6 +407,20 @@ class SafetyFilter:
         self.BC = cartesian_transition(tau)[1]  # B^C (9 x 3): the jerk's effect on delta in one tick
         n = robot.nq
         self.qp = SafeControlQP(n, robot.limits.jerk)
+        self._point = robot.point_kinematics   # (10) by pinocchio's derivatives: the reference
+
+    def compile_kinematics(self, chain) -> None:
+        """Compute the critical point's kinematics (10) on `chain` (a `jssa.compiled.SerialChain`:
+        the same figures to about 1e-12) instead of by pinocchio; None puts the reference back."""
+        if chain is None:
+            self._point = self.robot.point_kinematics
+            return
+        from .compiled import point_kinematics
+
+        def point(q, dq, ddq, joint_id, point_in_joint):
+            p, v, a, J, drift = point_kinematics(chain, q, dq, ddq, joint_id, point_in_joint)
+            return PointKinematics(p=p, v=v, a=a, J=J, drift=drift)
+        self._point = point
 
     def reset(self) -> None:
         """The arm was put back at rest: forget what is kept between ticks (nothing here)."""
@@ -416,7 +432,7 @@ class SafetyFilter:
     def _kinematics(self, q, dq, ddq, pair: CriticalPair):
         """The critical point's kinematics (10) and the relative state delta = M - H at x_k (9):
         [p_M - p_H; v_M - v_H; a_M] (the agent's acceleration is zero in the model (4))."""
-        pk = self.robot.point_kinematics(q, dq, ddq, pair.joint_id, pair.point_in_joint)
+        pk = self._point(q, dq, ddq, pair.joint_id, pair.point_in_joint)
         delta = np.array([m - h for m, h in zip(pk.p.tolist(), pair.agent_point.tolist())]
                          + [m - h for m, h in zip(pk.v.tolist(), pair.agent_velocity.tolist())]
                          + pk.a.tolist())
@@ -460,10 +476,30 @@ class JSSAFilter(SafetyFilter):
     """The jerk-based safe set algorithm: index (6), prediction (11), constraint (13), QP (14)."""
 
     name = "jssa"
+    needs_bounds = True
+
+    def apply(self, x: FilterInput) -> FilterOutput:
+        """One tick on the critical pair, with U from `x.bounds` (computed here when None)."""
+        return self(x.q, x.dq, x.ddq, x.u_nom, x.pair, bounds=x.bounds)
+
+    def compile_kinematics(self, chain) -> None:
+        """The critical point's kinematics (10) on `chain`, and, with the paper's switching bound
+        (`JSSAFilter.bound` not overridden), the whole row (6), (11)-(13) in one kernel
+        (`jssa.compiled.critical_row`: the same row to about 1e-12)."""
+        super().compile_kinematics(chain)
+        self._row = None
+        if chain is not None and type(self).bound is JSSAFilter.bound:
+            from .compiled import critical_row
+
+            self._row = lambda q, dq, ddq, pair: critical_row(chain, q, dq, ddq, pair, self.params, self.tau)
+
+    _row = None
 
     def constraint_row(self, q, dq, ddq, pair: CriticalPair):
         """(L, S, phi, d-dot, d-ddot, delta) of one pair: the index (6) at x_k, Delta (11) and the
         linearised constraint (13) with the switching bound, L u >= S."""
+        if self._row is not None:
+            return self._row(q, dq, ddq, pair)
         p, tau = self.params, self.tau
         pk, delta = self._kinematics(q, dq, ddq, pair)
         r = pair.radius_sum
@@ -486,9 +522,10 @@ class JSSAFilter(SafetyFilter):
         t_close = closing_time(d, d_dot, p.d_min) if p.rate == "closing" else math.inf
         return index_bound(phi, p, self.tau, phi_h, t_close)
 
-    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair) -> FilterOutput:
+    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair, bounds=None) -> FilterOutput:
+        """The safe jerk (14) for the critical pair; `bounds`: U as (lo, hi), or None (computed)."""
         L, S, phi, d_dot, d_ddot, delta = self.constraint_row(q, dq, ddq, pair)
-        lo, hi = admissible_jerk(ddq, self.robot.limits, self.tau, q, dq)
+        lo, hi = admissible_jerk(ddq, self.robot.limits, self.tau, q, dq) if bounds is None else bounds
         u0 = np.minimum(np.maximum(u_nom, lo), hi)  # (np.clip costs 3x more on 6-vectors)
         if float(L @ u0) >= S:
             return FilterOutput(u0, bool((u0 != u_nom).any()), False, pair.distance, d_dot, d_ddot, phi,
@@ -506,6 +543,11 @@ class SSAFilter(SafetyFilter):
     """
 
     name = "ssa"
+    needs_bounds = True
+
+    def apply(self, x: FilterInput) -> FilterOutput:
+        """One tick on the critical pair, with U from `x.bounds` (computed here when None)."""
+        return self(x.q, x.dq, x.ddq, x.u_nom, x.pair, bounds=x.bounds)
 
     def __init__(self, robot: RobotModel, params: IndexParams, tau: float):
         super().__init__(robot, IndexParams(d_min=params.d_min, lambda1=params.lambda1, lambda2=0.0,
@@ -516,7 +558,7 @@ class SSAFilter(SafetyFilter):
         self.B_acc[0:3] = t2 * np.eye(3)
         self.B_acc[3:6] = tau * np.eye(3)
 
-    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair) -> FilterOutput:
+    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair, bounds=None) -> FilterOutput:
         p, tau = self.params, self.tau
         pk, delta = self._kinematics(q, dq, ddq, pair)
         r = pair.radius_sum
@@ -529,7 +571,7 @@ class SSAFilter(SafetyFilter):
         L, S = linearized_constraint(Delta, self.B_acc @ pk.J, p, r, index_bound(phi, p, tau))
         amax = self.robot.limits.acceleration
         a_nom = np.clip(ddq + tau * u_nom, -amax, amax)
-        lo, hi = admissible_jerk(ddq, self.robot.limits, tau, q, dq)
+        lo, hi = admissible_jerk(ddq, self.robot.limits, tau, q, dq) if bounds is None else bounds
         if float(L @ a_nom) >= S:
             u = np.clip(u_nom, lo, hi)
             return self._output(u, bool(np.any(u != u_nom)), False, delta, pair, phi)

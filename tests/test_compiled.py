@@ -1,5 +1,6 @@
-"""jssa.compiled: the guard's compiled safety path gives what the Python reference gives, piece
-by piece on random states and tick by tick on whole runs."""
+"""jssa.compiled: the compiled safety path (the guard's, and the critical point's row, U and
+pairs of every other filter) gives what the Python reference gives, piece by piece on random
+states and tick by tick on whole runs."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from jssa.guard import GUARD_INDEX, GuardFilter, GuardParams, receiving_hand_id
 from jssa.human import HumanPose, human_capsules
 from jssa.jpc import JerkPlanner, PlanningError
 from jssa.robot import RobotModel
-from jssa.safety import InvalidParameter, admissible_jerk
+from jssa.safety import IndexParams, InvalidParameter, JSSAFilter, admissible_jerk
 from jssa.scenario import load_scenario
 from jssa.shield import BrakingShield
 from jssa.simulation import controller_for, run_scenario
@@ -49,6 +50,42 @@ def test_the_chain_s_point_kinematics_are_pinocchio_s(robot, chain, rng):
                 k = robot.point_kinematics(q, dq, ddq, robot.capsule_joint[c], point)
                 ref = np.concatenate((k.p, k.v, k.a, k.drift, k.J.ravel()))
                 np.testing.assert_allclose(K[i, e], ref, atol=1e-9)
+
+
+def test_the_compiled_jerk_box_is_the_reference_s_bit_for_bit(robot, rng):
+    for tau in (0.008, 0.001):
+        box = compiled.JerkBox(robot.limits, tau)
+        for _ in range(300):  # states across the range, at and beyond the speed and acceleration limits
+            q = rng.uniform(robot.limits.lower - 0.05, robot.limits.upper + 0.05)
+            dq = rng.uniform(-1.2, 1.2, 6) * robot.limits.velocity
+            ddq = rng.uniform(-1.2, 1.2, 6) * robot.limits.acceleration
+            lo, hi = box(q, dq, ddq)
+            want_lo, want_hi = admissible_jerk(ddq, robot.limits, tau, q, dq)
+            np.testing.assert_array_equal(lo, want_lo)
+            np.testing.assert_array_equal(hi, want_hi)
+            assert np.all(lo <= hi)
+
+
+@pytest.mark.parametrize("credit, rate", [("all", "fixed"), ("robot", "closing")])
+def test_the_critical_point_s_compiled_row_is_the_paper_filter_s(robot, shape, chain, rng, credit, rate):
+    params = IndexParams(credit=credit, rate=rate)
+    ref, fast = JSSAFilter(robot, params, 0.008), JSSAFilter(robot, params, 0.008)
+    fast.compile_kinematics(chain)
+    dist = DistanceModel(robot, shape.radii, [TABLE])
+    positive = 0
+    for _ in range(60):
+        q, dq, ddq = _state(robot, rng)
+        segs = human_capsules(_person(rng), shape)
+        vel = rng.uniform(-1.0, 1.0, segs.shape)
+        robot.prepare(q, dq, ddq)
+        pair = dist.critical_pair(segs, vel)
+        a, b = ref.constraint_row(q, dq, ddq, pair), fast.constraint_row(q, dq, ddq, pair)
+        np.testing.assert_allclose(b[0], a[0], rtol=1e-9, atol=1e-12)     # L
+        for x, y in zip(b[1:5], a[1:5]):                                       # S, phi, d-dot, d-ddot
+            assert x == pytest.approx(y, rel=1e-9, abs=1e-12)
+        np.testing.assert_allclose(b[5], a[5], atol=1e-12)                     # delta
+        positive += a[2] > 0
+    assert positive >= 2  # (the switching bound's branch is taken too)
 
 
 def test_a_chain_with_a_joint_that_is_not_revolute_has_no_compiled_path(tmp_path):
@@ -154,6 +191,17 @@ def _same_run(sc, **kw):
 def test_both_backends_give_the_same_command_on_every_tick_of_a_shipped_scenario(name):
     a, b = _same_run(load_scenario(SCENARIOS / f"{name}.toml"))
     assert a.metrics["active_switches"] == b.metrics["active_switches"]
+
+
+@pytest.mark.parametrize("algorithm, paper, constraints", [("jssa", True, "single"), ("jssa", True, "all"),
+                                                       ("ssa", False, "single"), ("cbf", False, "single"),
+                                                       ("ssm", False, "single")])
+@pytest.mark.parametrize("name", ["pick_place", "handover"])
+def test_every_filter_gives_the_same_command_on_both_backends_on_every_tick(name, algorithm, paper, constraints):
+    a, b = _same_run(load_scenario(SCENARIOS / f"{name}.toml"), algorithm=algorithm, paper=paper,
+                     constraints=constraints)
+    assert a.metrics["active_switches"] == b.metrics["active_switches"]
+    np.testing.assert_allclose(b.log.d, a.log.d, atol=1e-9)
 
 
 def test_both_backends_give_the_same_command_on_every_tick_of_campaign_episodes():
