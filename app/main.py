@@ -94,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "control loop runs on its clock (each status a tick), the scene shows the joints it reports; "
                         "the stop packet at the end")
     p.add_argument("--backend", choices=("compiled", "reference"), default="compiled",
-                   help="the guard's safety path: compiled (numba kernels, default) or the Python reference "
+                   help="the safety path of every filter: compiled (numba kernels, default) or the Python reference "
                         "(the same commands)")
     p.add_argument("--stream-lookahead", type=int, default=2, metavar="N",
                    help="with --stream-motion: ticks computed ahead of the controller's last status (default 2; "

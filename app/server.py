@@ -69,7 +69,7 @@ class DemoConfig:
     human_timeout: float = 0.2        # s without a frame placing a tracked person: lost tracking, the arm stops
     stream_motion: str | None = None  # HOST:PORT of a FANUC Stream Motion controller: the loop runs on its clock
     stream_lookahead: int = 2         # ticks computed ahead of the controller's last status
-    backend: str = "compiled"         # the guard's safety path: compiled (jssa.compiled) | reference (Python)
+    backend: str = "compiled"         # the safety path: compiled (jssa.compiled) | reference (Python)
 
 
 def is_loopback(host: str) -> bool:

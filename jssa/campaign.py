@@ -44,7 +44,7 @@ class CampaignConfig:
     d_min: float = IndexParams.d_min  # m
     constraints: str = "single"  # jssa: the critical pair only (the paper) | all: every pair nearby
     paper: bool = False         # the paper's filter exactly (run_scenario's `paper`)
-    backend: str = "compiled"   # the guard's safety path (run_scenario's `backend`: the same runs either way)
+    backend: str = "compiled"   # the safety path (run_scenario's `backend`: the same runs either way)
 
     def index_params(self, algorithm: str = "jssa") -> IndexParams:
         """The parameters an algorithm's episodes run with: its defaults (`default_params`),

@@ -342,7 +342,7 @@ def _add_mode(parser: argparse.ArgumentParser) -> None:
 
 def _add_backend(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", choices=("compiled", "reference"), default="compiled",
-                        help="the guard's safety path: compiled (numba kernels, default) or the Python reference "
+                        help="the safety path of every filter: compiled (numba kernels, default) or the Python reference "
                              "(the same commands)")
 
 

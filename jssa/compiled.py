@@ -1,6 +1,8 @@
-"""The guard's safety path compiled with numba: the same formulas as the Python reference
-(`jssa.guard.person_pairs`, `jssa.guard.jssa_rows`, `jssa.shield.BrakingShield`), in kernels that
-loop over scalars instead of dispatching numpy on 3-vectors.
+"""The safety path compiled with numba: the same formulas as the Python reference
+(`jssa.guard.person_pairs`, `jssa.guard.jssa_rows`, `jssa.shield.BrakingShield`; for every other
+filter the critical point's kinematics and row, `jssa.safety.JSSAFilter.constraint_row`; the jerk
+box U, `jssa.safety.admissible_jerk`; the robot x person distances), in kernels that loop over
+scalars instead of dispatching numpy on 3-vectors.
 
 Kinematics of a serial chain of revolute joints, in the world frame. Joint j hangs from its
 parent p at the placement (R_pj, p_pj) and turns by q_j about its unit axis e_j:

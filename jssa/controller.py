@@ -46,7 +46,7 @@ class ControllerConfig:
     activation: float = 0.5          # m: with paper and constraints = all, pairs closer than this get a row
     guard: GuardParams = field(default_factory=GuardParams)
     human_velocity_clip: float | None = None
-    backend: str = "compiled"        # the guard's safety path: compiled (jssa.compiled) | reference (Python)
+    backend: str = "compiled"        # the safety path: compiled (jssa.compiled) | reference (Python)
     tracking_timeout: float = 0.25   # s without a new human pose: tracking lost, the arm stops
     max_jump: float = 0.5            # m: a body that moves further in one sample is refused
     reacquire_ticks: int = 25        # consecutive consistent samples that re-acquire a jumped pose

@@ -111,7 +111,7 @@ def run_scenario(scenario: Scenario, algorithm: str = "jssa", params: IndexParam
     place the people instead of the scenario's paths (`at(t)` each tick). Parameters not given (None) come from the scenario's [safety]
     table, then from the defaults (`params`: `default_params`; `paper`: False, the default guard; `constraints`, which only
     the paper's filter reads: single, the critical pair; `human_velocity_clip`: none). `backend`:
-    the guard's safety path, compiled (`jssa.compiled`) or the Python reference."""
+    the safety path (every filter's), compiled (`jssa.compiled`) or the Python reference."""
     robot = robot or RobotModel()
     params, host_delay, constraints, paper, human_velocity_clip = run_settings(
         scenario, algorithm, params, host_delay, constraints, paper, human_velocity_clip)
