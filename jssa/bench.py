@@ -101,19 +101,13 @@ class NativeClock:
     PIQP = ("setup", "update", "solve")
 
     def __init__(self):
-        self.total = 0.0
+        self._seconds = [0.0]     # (the accumulator `_timed` adds to)
         self._saved: list = []
 
-    def _timed(self, f):
-        perf = time.perf_counter
-
-        def timed(*args, **kwargs):
-            t0 = perf()
-            try:
-                return f(*args, **kwargs)
-            finally:
-                self.total += perf() - t0
-        return timed
+    @property
+    def total(self) -> float:
+        """Seconds spent in the timed native calls since the clock was made."""
+        return self._seconds[0]
 
     def __enter__(self) -> "NativeClock":
         from numba.core.registry import CPUDispatcher
@@ -126,7 +120,7 @@ class NativeClock:
         for owner, name in targets:
             f = getattr(owner, name)
             self._saved.append((owner, name, f))
-            setattr(owner, name, self._timed(f))
+            setattr(owner, name, _timed(self._seconds, f))
         return self
 
     def __exit__(self, *exc) -> None:
