@@ -288,8 +288,8 @@ def format_bench(result: dict) -> str:
             rows.append(("ref planning tick", ref["planning_tick_us"]))
         for label, s in rows:
             lines.append(f"{'':15s} {label:17s} {s['median']:8.1f} {s['p99']:8.1f} {s['max']:8.1f}")
-        lines.append(f"{'':15s} compiled {r['speedup_vs_reference']:.1f}x faster than the reference (safety step "
-                     f"median); step / native floor {r['step_over_floor']:.1f}; {r['realtime_factor']:.0f}x real "
+        lines.append(f"{'':15s} speedup: compiled {r['speedup_vs_reference']:.1f}x faster than the reference (safety "
+                     f"step median); step / native floor {r['step_over_floor']:.1f}; {r['realtime_factor']:.0f}x real "
                      f"time (reference {r['reference_realtime_factor']:.0f}x); whole tick p99 "
                      f"{r['whole_tick_p99_us']:.0f} (reference {r['reference_whole_tick_p99_us']:.0f}) against a "
                      f"quarter of tau, {tau_us / 4:.0f}; filter active on {100 * r['active_share']:.0f}% of ticks, "
