@@ -40,8 +40,7 @@ from .braking import brake_jerk, brake_time, joint_stop_reach
 from .geometry import CriticalPair
 from .robot import RobotModel
 from .safety import (
-    FilterInput, FilterOutput, IndexParams, InvalidParameter, JSSAFilter, SafetyFilter, admissible_jerk,
-    distance_derivatives,
+    FilterInput, FilterOutput, IndexParams, InvalidParameter, JSSAFilter, SafetyFilter, distance_derivatives,
 )
 
 
@@ -211,7 +210,7 @@ class SSMFilter(SafetyFilter):
                 self.stopping = False
         elif phi > 0.0:
             self.stopping, self.trigger_human, self.trigger_sp = True, human, S_p
-        lo, hi = admissible_jerk(ddq, lim, tau, q, dq) if bounds is None else bounds
+        lo, hi = self.admissible(q, dq, ddq, bounds)
         if self.stopping:
             u = np.clip(brake_jerk(dq, ddq, lim.acceleration, lim.jerk, tau, self._u), lo, hi)
             active = True

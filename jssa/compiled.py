@@ -548,18 +548,24 @@ def _critical_row(parent, Rp, pp, axis, v_index, support, k, E, q, dq, ddq, H, v
     return out
 
 
-def critical_row(chain: SerialChain, q, dq, ddq, pair, p, tau: float) -> tuple:
-    """`jssa.safety.JSSAFilter.constraint_row` compiled: (L, S, phi, d-dot, d-ddot, delta) of the
-    CriticalPair `pair` at (q, dq, ddq) with the index parameters p (the switching bound of
-    `index_bound` with p's credit and rate)."""
-    c = chain
-    P = np.array([p.d_min, p.lambda1, p.lambda2, p.eta, p.kappa, tau, RHO_MIN])
-    out = _critical_row(c.parent, c.R_placement, c.p_placement, c.axis, c.v_index, c.support, pair.joint_id,
-                        np.asarray(pair.point_in_joint, dtype=float), q, dq, ddq,
-                        np.asarray(pair.agent_point, dtype=float), np.asarray(pair.agent_velocity, dtype=float),
-                        float(pair.radius_sum), P, p.credit == "robot", p.rate == "closing")
-    n = dq.shape[0]
-    return out[:n], float(out[n]), float(out[n + 1]), float(out[n + 2]), float(out[n + 3]), out[n + 4:]
+class CompiledRow:
+    """`jssa.safety.JSSAFilter.constraint_row` compiled, for one chain and index parameters p at
+    one tau: `row(q, dq, ddq, pair) -> (L, S, phi, d-dot, d-ddot, delta)` for the CriticalPair
+    `pair` (the switching bound of `index_bound` with p's credit and rate)."""
+
+    def __init__(self, chain: SerialChain, p, tau: float):
+        self.chain = chain
+        self.P = np.array([p.d_min, p.lambda1, p.lambda2, p.eta, p.kappa, tau, RHO_MIN])
+        self.credit_robot, self.rate_closing = p.credit == "robot", p.rate == "closing"
+
+    def __call__(self, q, dq, ddq, pair) -> tuple:
+        c = self.chain
+        out = _critical_row(c.parent, c.R_placement, c.p_placement, c.axis, c.v_index, c.support, pair.joint_id,
+                            np.asarray(pair.point_in_joint, dtype=float), q, dq, ddq,
+                            np.asarray(pair.agent_point, dtype=float), np.asarray(pair.agent_velocity, dtype=float),
+                            float(pair.radius_sum), self.P, self.credit_robot, self.rate_closing)
+        n = dq.shape[0]
+        return out[:n], float(out[n]), float(out[n + 1]), float(out[n + 2]), float(out[n + 3]), out[n + 4:]
 
 
 # ---- the braking shield (jssa.shield, jssa.braking) ------------------------------------------

@@ -11,13 +11,13 @@ import numpy as np
 
 from .dynamics import TAU, step_joints
 from .geometry import CriticalPair, DistanceModel, Obstacle, human_index
-from .compiled import BACKENDS, JerkBox, SerialChain, available as compiled_available
+from .compiled import BACKENDS, SerialChain, available as compiled_available
 from .filters import controller_filter
 from .guard import GuardParams, default_params, receiving_hand_id
 from .human import HumanPose, HumanShape, VelocityEstimator, human_capsules
 from .jpc import JerkBuffer, JerkPlanner, Plan, PlanningError
 from .robot import RobotModel
-from .safety import FilterInput, IndexParams, InvalidParameter, admissible_jerk
+from .safety import FilterInput, IndexParams, InvalidParameter
 from .tasks import Task, at_rest, make_task
 
 
@@ -118,7 +118,6 @@ class Controller:
             if self.chain is None:
                 self.backend_note = ("the compiled guard needs numba and an arm of revolute joints: "
                                      "the reference step runs")
-        self._jerk_box = JerkBox(robot.limits, cfg.tau) if self.chain is not None else None
         self.obstacles = list(obstacles)
         self._build_distance()
         self.planner = JerkPlanner(robot.limits, self.config.tau, robot.plan_speed_scale, robot.min_segment_time,
@@ -368,11 +367,8 @@ class Controller:
         # (the guard's critical pair is the closest person pair an arm motion can change)
         pair = self.distance.critical_pair(segments, vel, self._person_pairs if guarded else None,
                                            q=self.q if self.chain is not None else None)
-        # U, for the filters that use it and the shield (compiled: `jssa.compiled.JerkBox`)
-        bounds = None
-        if self.filter.needs_bounds:
-            bounds = (self._jerk_box(self.q, self.dq, self.ddq) if self._jerk_box is not None
-                      else admissible_jerk(self.ddq, self.robot.limits, tau, self.q, self.dq))
+        # U, for the filters that use it and the shield (the filter's own, compiled or the reference)
+        bounds = self.filter.jerk_box(self.q, self.dq, self.ddq) if self.filter.needs_bounds else None
         out = self.filter.apply(FilterInput(self.q, self.dq, self.ddq, u_nom, pair, self.distance, segments, vel,
                                             bounds, self.config.activation))
         u, braked = out.u, False

@@ -59,6 +59,6 @@ def controller_filter(name: str, robot: RobotModel, params: IndexParams, tau: fl
         f, shield = MultiJSSAFilter(robot, params, tau, activation), None
     else:
         f, shield = make_filter(name, robot, params, tau), None
-    f.compile_kinematics(chain)
+    f.use_compiled(chain)
     f.set_task(task)
     return f, shield

@@ -35,8 +35,7 @@ from .geometry import CriticalPair, DistanceModel, human_agent_id, human_index, 
 from .human import RIGHT_ARM
 from .multi import MultiRowQP
 from .safety import (
-    RHO_MIN, FilterInput, FilterOutput, IndexParams, InvalidParameter, JSSAFilter, admissible_jerk,
-    distance_derivatives, predicted_relative_state,
+    RHO_MIN, FilterInput, FilterOutput, IndexParams, InvalidParameter, JSSAFilter, distance_derivatives, predicted_relative_state,
 )
 
 
@@ -228,10 +227,8 @@ class GuardFilter(JSSAFilter):
 
     def apply(self, x: FilterInput) -> FilterOutput:
         """One tick from everything in `x` (`x.bounds` None: U computed here)."""
-        bounds = x.bounds
-        if bounds is None:
-            bounds = admissible_jerk(x.ddq, self.robot.limits, self.tau, x.q, x.dq)
-        return self(x.q, x.dq, x.ddq, x.u_nom, x.pair, x.distance, x.human_segments, x.human_velocity, bounds)
+        return self(x.q, x.dq, x.ddq, x.u_nom, x.pair, x.distance, x.human_segments, x.human_velocity,
+                    self.admissible(x.q, x.dq, x.ddq, x.bounds))
 
     def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair, distance: DistanceModel, human_segments: np.ndarray,
                  human_velocity: np.ndarray, bounds: tuple[np.ndarray, np.ndarray]) -> FilterOutput:

@@ -15,7 +15,7 @@ import numpy as np
 import piqp
 
 from .geometry import CriticalPair, DistanceModel
-from .safety import FilterInput, FilterOutput, IndexParams, InvalidParameter, JSSAFilter, admissible_jerk
+from .safety import FilterInput, FilterOutput, IndexParams, InvalidParameter, JSSAFilter
 
 CONSTRAINTS = ("single", "all")
 """What jssa guards: the critical pair only (`single`, the paper) or every pair nearby (`all`)."""
@@ -123,7 +123,7 @@ class MultiJSSAFilter(JSSAFilter):
         phi >= 0 (`others`: the candidates, e.g. from `candidate_pairs`); `bounds`: U as (lo, hi),
         or None (computed here)."""
         L0, S0, phi, d_dot, d_ddot, delta = self.constraint_row(q, dq, ddq, pair)
-        lo, hi = admissible_jerk(ddq, self.robot.limits, self.tau, q, dq) if bounds is None else bounds
+        lo, hi = self.admissible(q, dq, ddq, bounds)
         Ls, Ss, ds = [L0], [S0], [pair.distance]
         for other in others:
             L, S, phi_other, *_ = self.constraint_row(q, dq, ddq, other)

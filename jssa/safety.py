@@ -407,20 +407,28 @@ class SafetyFilter:
         self.BC = cartesian_transition(tau)[1]  # B^C (9 x 3): the jerk's effect on delta in one tick
         n = robot.nq
         self.qp = SafeControlQP(n, robot.limits.jerk)
-        self._point = robot.point_kinematics   # (10) by pinocchio's derivatives: the reference
+        self.use_compiled(None)
 
-    def compile_kinematics(self, chain) -> None:
-        """Compute the critical point's kinematics (10) on `chain` (a `jssa.compiled.SerialChain`:
-        the same figures to about 1e-12) instead of by pinocchio; None puts the reference back."""
+    def use_compiled(self, chain) -> None:
+        """Compute the critical point's kinematics (10) and U (`jerk_box`) on `chain` (a
+        `jssa.compiled.SerialChain`: the same figures to about 1e-12, U bit for bit) instead of by
+        pinocchio and numpy; None: the reference."""
         if chain is None:
             self._point = self.robot.point_kinematics
+            self.jerk_box = lambda q, dq, ddq: admissible_jerk(ddq, self.robot.limits, self.tau, q, dq)
             return
-        from .compiled import point_kinematics
+        from .compiled import JerkBox, point_kinematics
 
         def point(q, dq, ddq, joint_id, point_in_joint):
             p, v, a, J, drift = point_kinematics(chain, q, dq, ddq, joint_id, point_in_joint)
             return PointKinematics(p=p, v=v, a=a, J=J, drift=drift)
         self._point = point
+        self.jerk_box = JerkBox(self.robot.limits, self.tau)
+
+    def admissible(self, q, dq, ddq, bounds=None) -> tuple[np.ndarray, np.ndarray]:
+        """U at x_k: `bounds` when the caller computed it (the controller shares it with the
+        shield), else `jerk_box(q, dq, ddq)`."""
+        return self.jerk_box(q, dq, ddq) if bounds is None else bounds
 
     def reset(self) -> None:
         """The arm was put back at rest: forget what is kept between ticks (nothing here)."""
@@ -458,11 +466,12 @@ class SafetyFilter:
         return distance.nearby_pairs(human_segments, human_velocity, activation)
 
     def apply(self, x: FilterInput) -> FilterOutput:
-        """One tick, the one call every filter answers: here `self(q, dq, ddq, u_nom, pair)`, the
-        critical pair alone (a filter that needs more of `x` says so in its own `apply`)."""
-        return self(x.q, x.dq, x.ddq, x.u_nom, x.pair)
+        """One tick, the one call every filter answers: here `self(q, dq, ddq, u_nom, pair,
+        bounds)`, the critical pair alone (a filter that needs more of `x` says so in its own
+        `apply`)."""
+        return self(x.q, x.dq, x.ddq, x.u_nom, x.pair, bounds=x.bounds)
 
-    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair) -> FilterOutput:
+    def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair, bounds=None) -> FilterOutput:
         """`none`: the nominal control, unchanged."""
         _, delta = self._kinematics(q, dq, ddq, pair)
         return self._output(u_nom.copy(), False, False, delta, pair)
@@ -477,23 +486,18 @@ class JSSAFilter(SafetyFilter):
 
     name = "jssa"
     needs_bounds = True
+    _row = None
 
-    def apply(self, x: FilterInput) -> FilterOutput:
-        """One tick on the critical pair, with U from `x.bounds` (computed here when None)."""
-        return self(x.q, x.dq, x.ddq, x.u_nom, x.pair, bounds=x.bounds)
-
-    def compile_kinematics(self, chain) -> None:
-        """The critical point's kinematics (10) on `chain`, and, with the paper's switching bound
-        (`JSSAFilter.bound` not overridden), the whole row (6), (11)-(13) in one kernel
-        (`jssa.compiled.critical_row`: the same row to about 1e-12)."""
-        super().compile_kinematics(chain)
+    def use_compiled(self, chain) -> None:
+        """The critical point's kinematics (10) and U on `chain`, and, with the paper's switching
+        bound (`JSSAFilter.bound` not overridden), the whole row (6), (11)-(13) in one kernel
+        (`jssa.compiled.CompiledRow`: the same row to about 1e-12)."""
+        super().use_compiled(chain)
         self._row = None
         if chain is not None and type(self).bound is JSSAFilter.bound:
-            from .compiled import critical_row
+            from .compiled import CompiledRow
 
-            self._row = lambda q, dq, ddq, pair: critical_row(chain, q, dq, ddq, pair, self.params, self.tau)
-
-    _row = None
+            self._row = CompiledRow(chain, self.params, self.tau)
 
     def constraint_row(self, q, dq, ddq, pair: CriticalPair):
         """(L, S, phi, d-dot, d-ddot, delta) of one pair: the index (6) at x_k, Delta (11) and the
@@ -525,7 +529,7 @@ class JSSAFilter(SafetyFilter):
     def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair, bounds=None) -> FilterOutput:
         """The safe jerk (14) for the critical pair; `bounds`: U as (lo, hi), or None (computed)."""
         L, S, phi, d_dot, d_ddot, delta = self.constraint_row(q, dq, ddq, pair)
-        lo, hi = admissible_jerk(ddq, self.robot.limits, self.tau, q, dq) if bounds is None else bounds
+        lo, hi = self.admissible(q, dq, ddq, bounds)
         u0 = np.minimum(np.maximum(u_nom, lo), hi)  # (np.clip costs 3x more on 6-vectors)
         if float(L @ u0) >= S:
             return FilterOutput(u0, bool((u0 != u_nom).any()), False, pair.distance, d_dot, d_ddot, phi,
@@ -544,10 +548,6 @@ class SSAFilter(SafetyFilter):
 
     name = "ssa"
     needs_bounds = True
-
-    def apply(self, x: FilterInput) -> FilterOutput:
-        """One tick on the critical pair, with U from `x.bounds` (computed here when None)."""
-        return self(x.q, x.dq, x.ddq, x.u_nom, x.pair, bounds=x.bounds)
 
     def __init__(self, robot: RobotModel, params: IndexParams, tau: float):
         super().__init__(robot, IndexParams(d_min=params.d_min, lambda1=params.lambda1, lambda2=0.0,
@@ -571,7 +571,7 @@ class SSAFilter(SafetyFilter):
         L, S = linearized_constraint(Delta, self.B_acc @ pk.J, p, r, index_bound(phi, p, tau))
         amax = self.robot.limits.acceleration
         a_nom = np.clip(ddq + tau * u_nom, -amax, amax)
-        lo, hi = admissible_jerk(ddq, self.robot.limits, tau, q, dq) if bounds is None else bounds
+        lo, hi = self.admissible(q, dq, ddq, bounds)
         if float(L @ a_nom) >= S:
             u = np.clip(u_nom, lo, hi)
             return self._output(u, bool(np.any(u != u_nom)), False, delta, pair, phi)

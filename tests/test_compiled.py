@@ -70,7 +70,7 @@ def test_the_compiled_jerk_box_is_the_reference_s_bit_for_bit(robot, rng):
 def test_the_critical_point_s_compiled_row_is_the_paper_filter_s(robot, shape, chain, rng, credit, rate):
     params = IndexParams(credit=credit, rate=rate)
     ref, fast = JSSAFilter(robot, params, 0.008), JSSAFilter(robot, params, 0.008)
-    fast.compile_kinematics(chain)
+    fast.use_compiled(chain)
     dist = DistanceModel(robot, shape.radii, [TABLE])
     positive = 0
     for _ in range(60):
