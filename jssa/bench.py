@@ -27,13 +27,11 @@ import numpy as np
 import piqp
 import pinocchio as pin
 
-from . import controller as controller_module
 from .dynamics import TAU
 from .guard import default_params
 from .progress import ProgressOption, counting
 from .robot import RobotModel
 from .scenario import Scenario, load_scenario
-from .simulation import controller_for
 
 SCENARIOS = ("approach_retreat", "pick_place", "handover")
 
@@ -174,6 +172,9 @@ class _Run:
         self.active = 0
 
     def add_scenario(self, sc: Scenario, case: Case, robot: RobotModel, tau: float, backend: str, bar) -> None:
+        from . import controller as controller_module   # (here: the command line lists the cases without them)
+        from .simulation import controller_for
+
         ctrl = controller_for(sc, robot, case.algo, default_params(case.algo, case.paper), tau,
                               constraints=case.constraints, paper=case.paper, backend=backend)
         plan_time = self.plan_time
