@@ -158,10 +158,11 @@ def _timed(log: list, f):
     return timed
 
 
-def steps_recorded(min_steps: int, tau: float = TAU) -> int:
-    """How many ticks a case runs per backend for `min_steps`: whole rounds of the scenarios."""
+def rounds_of_scenarios(min_steps: int, tau: float = TAU) -> tuple[int, int]:
+    """(rounds, ticks per round): the whole rounds of the scenarios a case runs per backend for
+    at least `min_steps` ticks."""
     per_round = sum(int(round(load_scenario(name).duration / tau)) for name in SCENARIOS)
-    return max(1, math.ceil(min_steps / per_round)) * per_round if per_round else 0
+    return max(1, math.ceil(min_steps / max(per_round, 1))), per_round
 
 
 class _Run:
@@ -186,8 +187,11 @@ class _Run:
             marking = _MarkingTime(clock)
             controller_module.time = marking
             try:
+                def plans() -> int:  # the plans computed so far (held ones and stops included)
+                    return ctrl.host_replans + ctrl.plans_held + ctrl.internal_replans
+
                 for pose in poses:
-                    plans = ctrl.host_replans + ctrl.plans_held + ctrl.internal_replans
+                    before = plans()
                     plan_time.append(0.0)
                     n = len(marking.marks)
                     tick = ctrl.step(pose)
@@ -196,7 +200,7 @@ class _Run:
                     self.floor.append(m[2] - m[1])
                     self.safety.append(tick.safety_time_s)
                     self.whole.append(tick.step_time_s)
-                    self.planning.append(ctrl.host_replans + ctrl.plans_held + ctrl.internal_replans > plans)
+                    self.planning.append(plans() > before)
                     self.active += bool(tick.active)
                     bar.update()
             finally:
@@ -230,9 +234,9 @@ def bench(min_steps: int = 20000, cases=CASE_NAMES, tau: float = TAU, progress: 
     warm_up()  # the kernels loaded from their disk cache before anything is timed (and before NativeClock)
     robot = RobotModel()
     chosen = [c for c in CASES if c.name in cases]
-    rounds = steps_recorded(min_steps, tau) // max(1, steps_recorded(1, tau))
+    rounds, per_round = rounds_of_scenarios(min_steps, tau)
     result: dict = {"tau_s": tau, "cases": {}}
-    with counting(progress, len(chosen) * len(BACKENDS) * steps_recorded(min_steps, tau), "bench", "tick") as bar:
+    with counting(progress, len(chosen) * len(BACKENDS) * rounds * per_round, "bench", "tick") as bar:
         for case in chosen:
             bar.set_postfix_str(case.name, refresh=False)
             runs = {b: _Run() for b in BACKENDS}
