@@ -956,44 +956,144 @@ def tool_ik(robot) -> "CompiledToolIK | None":
     return _TOOL_IK[robot]
 
 
-# ---- the robot x person distances (jssa.geometry.DistanceModel.critical_pair) ----------------
+# ---- every robot x agent distance (jssa.geometry.DistanceModel.critical_pair) ----------------
+PERSON, BOX, CAPSULE = 0, 1, 2
+"""The kinds of agent of a pair (`pair_distances`): a person's capsule, a static box, a static capsule."""
+COAL_ANSWERS = -2.0
+"""`PairTable` row[7] of a box pair that coal answers (`jssa.geometry.DistanceModel`): the robot's
+axis reaches into the box (the signed distance is coal's penetration depth), or a movable capsule's
+axis lies parallel to the box's closest face within FLAT (the closest point is not unique: coal's
+choice is kept, so that both backends guard the same point; a capsule no joint moves has the same
+row at every point of its axis)."""
+FLAT = 1e-5
+"""m: an axis whose distance to a box varies less than this along the closest piece of it lies
+parallel to the box's face."""
+
+
 @njit(cache=True, nogil=True)
-def _capsule_person_distances(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, cap_radius, q, segs, h_radii):
-    nj, nc, nh = parent.shape[0], cap_joint.shape[0], segs.shape[0]
+def _segment_box(a, b, lo, hi):
+    """The closest point of segment [a, b] to the axis-aligned box [lo, hi]: (s, g, flat) with the
+    point a + s (b - a), g its distance to the box (0: the segment reaches into the box) and flat
+    whether the distance varies less than FLAT along the piece s lies on (the closest point is not
+    unique). The squared distance is convex and piecewise quadratic in s, its pieces split where
+    the point crosses a face's plane: the exact minimum of each piece, the least of them."""
+    cuts = np.empty(8)
+    cuts[0], cuts[1] = 0.0, 1.0
+    n = 2
+    for i in range(3):
+        di = b[i] - a[i]
+        if di != 0.0:
+            for bound in (lo[i], hi[i]):
+                s = (bound - a[i]) / di
+                if 0.0 < s < 1.0:
+                    cuts[n] = s
+                    n += 1
+    cuts = np.sort(cuts[:n])
+    best, best_s, spread = np.inf, 0.0, 0.0
+    for j in range(n - 1):
+        s0, s1 = cuts[j], cuts[j + 1]
+        mid = 0.5 * (s0 + s1)
+        num, den = 0.0, 0.0
+        for i in range(3):   # the faces the piece's points lie outside of
+            di = b[i] - a[i]
+            p = a[i] + mid * di
+            if p < lo[i]:
+                num += di * (a[i] - lo[i])
+                den += di * di
+            elif p > hi[i]:
+                num += di * (a[i] - hi[i])
+                den += di * di
+        s = s0 if den == 0.0 else min(max(-num / den, s0), s1)
+        f = _box_gap2(a, b, lo, hi, s)
+        if f < best:
+            best, best_s = f, s
+            spread = max(_box_gap2(a, b, lo, hi, s0), _box_gap2(a, b, lo, hi, s1)) if s1 > s0 else np.inf
+    g = math.sqrt(best)
+    return best_s, g, math.sqrt(spread) - g < FLAT
+
+
+@njit(cache=True, nogil=True)
+def _box_gap2(a, b, lo, hi, s):
+    """The squared distance of a + s (b - a) to the box [lo, hi]."""
+    f = 0.0
+    for i in range(3):
+        p = a[i] + s * (b[i] - a[i])
+        if p < lo[i]:
+            f += (lo[i] - p) ** 2
+        elif p > hi[i]:
+            f += (p - hi[i]) ** 2
+    return f
+
+
+@njit(cache=True, nogil=True)
+def _pair_distances(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, cap_radius, cap_movable, q, pair_robot,
+                    pair_kind, pair_agent, segs, h_radii, fixtures, fixture_radius):
+    nj, np_ = parent.shape[0], pair_robot.shape[0]
     R = np.empty((nj, 3, 3))
     O = np.empty((nj, 3))
     _placements(parent, Rp, pp, axis, v_index, q, R, O, np.empty((2, 3, 3)))
-    out = np.empty((nc * nh, 8))    # d, M, H, t_H
+    out = np.empty((np_, 11))    # d, M, H, t, M in its joint's frame
     a = np.empty(3)
     b = np.empty(3)
-    for c in range(nc):
-        k = cap_joint[c]
-        _mv(R[k], cap_ends[c, 0], a)
-        _mv(R[k], cap_ends[c, 1], b)
-        a += O[k]
-        b += O[k]
-        for h in range(nh):
-            row = out[c * nh + h]
-            s, t = _segment_st(a, b, segs[h, 0], segs[h, 1])
+    last = -1
+    for k in range(np_):
+        c, kind, g = pair_robot[k], pair_kind[k], pair_agent[k]
+        j = cap_joint[c]
+        if c != last:
+            _mv(R[j], cap_ends[c, 0], a)
+            _mv(R[j], cap_ends[c, 1], b)
+            a += O[j]
+            b += O[j]
+            last = c
+        row = out[k]
+        if kind == BOX:
+            s, gap, flat = _segment_box(a, b, fixtures[g, 0], fixtures[g, 1])
+            for x in range(3):
+                row[1 + x] = a[x] + s * (b[x] - a[x])
+                row[4 + x] = min(max(row[1 + x], fixtures[g, 0, x]), fixtures[g, 1, x])
+            row[0] = gap - cap_radius[c]
+            row[7] = COAL_ANSWERS if gap == 0.0 or (flat and cap_movable[c]) else -1.0
+        else:
+            ends = segs[g] if kind == PERSON else fixtures[g]
+            s, t = _segment_st(a, b, ends[0], ends[1])
             g2 = 0.0
             for x in range(3):
                 row[1 + x] = a[x] + s * (b[x] - a[x])
-                row[4 + x] = segs[h, 0, x] + t * (segs[h, 1, x] - segs[h, 0, x])
+                row[4 + x] = ends[0, x] + t * (ends[1, x] - ends[0, x])
                 g2 += (row[1 + x] - row[4 + x]) ** 2
-            row[0] = math.sqrt(g2) - cap_radius[c] - h_radii[h]
-            row[7] = t
+            row[0] = math.sqrt(g2) - cap_radius[c] - (h_radii[g] if kind == PERSON else fixture_radius[g])
+            row[7] = t if kind == PERSON else -1.0
+        for x in range(3):   # M in its joint's frame: R_j' (M - o_j)
+            row[8 + x] = (R[j, 0, x] * (row[1] - O[j, 0]) + R[j, 1, x] * (row[2] - O[j, 1])
+                          + R[j, 2, x] * (row[3] - O[j, 2]))
     return out
 
 
-def capsule_person_distances(chain: SerialChain, q, human_segments: np.ndarray, human_radii: np.ndarray) -> np.ndarray:
-    """Every robot capsule x person capsule at q, pair (c, h) in row c * n_h + h: [d, M, H, t]: the
-    surface distance (m), the closest points M on the robot capsule's axis and H on the person
-    capsule's, and H's place t in [0, 1] along its axis: coal's capsule distance, from the
-    closed-form closest points of the two axes (`jssa.geometry.segment_parameters`)."""
-    return _capsule_person_distances(chain.parent, chain.R_placement, chain.p_placement, chain.axis, chain.v_index,
-                                     chain.capsule_joint, chain.capsule_ends, chain.capsule_radius,
-                                     np.asarray(q, dtype=float), np.ascontiguousarray(human_segments, dtype=float),
-                                     np.asarray(human_radii, dtype=float))
+class PairTable:
+    """Every robot capsule x agent pair of a `jssa.geometry.DistanceModel` for the kernel: per pair
+    its robot capsule, the kind of its agent (PERSON, BOX, CAPSULE) and the agent's row (a person
+    capsule's, or a fixture's); the fixtures as (lo, hi) corners (a box) or axis ends (a capsule)."""
+
+    def __init__(self, chain: SerialChain, movable, pair_robot, pair_kind, pair_agent, fixtures, fixture_radius):
+        self.chain = chain
+        self.movable = np.ascontiguousarray(movable, dtype=np.bool_)   # per capsule (`jssa.geometry.movable_capsules`)
+        self.pair_robot = np.ascontiguousarray(pair_robot, dtype=np.int64)
+        self.pair_kind = np.ascontiguousarray(pair_kind, dtype=np.int64)
+        self.pair_agent = np.ascontiguousarray(pair_agent, dtype=np.int64)
+        self.fixtures = np.ascontiguousarray(np.reshape(fixtures, (-1, 2, 3)), dtype=float)
+        self.fixture_radius = np.ascontiguousarray(fixture_radius, dtype=float).reshape(-1)
+
+    def __call__(self, q, human_segments: np.ndarray, human_radii: np.ndarray) -> np.ndarray:
+        """Every pair at q, row k for pair k: [d, M, H, t, E]: the surface distance (m), the closest
+        points M on the robot capsule's axis and H on the agent (its axis, or the box's surface),
+        H's place t in [0, 1] along a person's axis (-1 for a fixture; COAL_ANSWERS for a box pair
+        whose d, M and H are coal's to take), and M in its joint's frame. The closed-form closest points of two axes (`jssa.geometry.segment_parameters`) and
+        of an axis and a box (`_segment_box`): coal's distances to about 1e-10."""
+        c = self.chain
+        return _pair_distances(c.parent, c.R_placement, c.p_placement, c.axis, c.v_index, c.capsule_joint,
+                               c.capsule_ends, c.capsule_radius, self.movable, q, self.pair_robot, self.pair_kind,
+                               self.pair_agent,
+                               human_segments, human_radii, self.fixtures, self.fixture_radius)
 
 
 # ---- the guard's rows at once (jssa.guard.GuardFilter.__call__) ---------------------------

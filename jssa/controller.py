@@ -362,7 +362,8 @@ class Controller:
 
         # safety: the critical pair at x_k, then the filter
         t1 = time.perf_counter()
-        self.robot.prepare(self.q, self.dq, self.ddq)  # placements and derivatives, once per tick
+        if self.chain is None or self.filter.reads_placements:  # (the compiled pairs need no pinocchio kinematics)
+            self.robot.prepare(self.q, self.dq, self.ddq)  # placements and derivatives, once per tick
         self._x_k = (self.q, self.dq, self.ddq)
         # (the guard's critical pair is the closest person pair an arm motion can change)
         pair = self.distance.critical_pair(segments, vel, self._person_pairs if guarded else None,

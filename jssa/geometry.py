@@ -21,6 +21,10 @@ OBSTACLE_ID_OFFSET = 100
 """Agent ids: person p's capsule c (the paper's ids 1..6) is 10 p + c (the first person 1..6, a
 second one 11..16, ...); the static obstacles are 100, 101, ... in order."""
 PERSON_STRIDE = 10
+GJK_TOLERANCE = 1e-9
+"""coal's GJK stops within this of the distance (coal's default, 1e-6, left the closest point of
+a capsule to a box up to 8 mm off and its distance 2e-6 m; at 1e-9 both are the closed form's
+(`jssa.compiled._segment_box`) to 2e-10 m)."""
 
 
 def human_agent_id(person: int, capsule: int) -> int:
@@ -210,6 +214,8 @@ class DistanceModel:
         self.movable_pair = self.movable[self.pair_robot]
         self.geom_model = gm
         self.geom_data = gm.createData()
+        for request in self.geom_data.distanceRequests:
+            request.gjk_tolerance = GJK_TOLERANCE
         self._closest = 0
         self._distances: np.ndarray | None = None
         self._person_distances: np.ndarray | None = None
@@ -218,15 +224,19 @@ class DistanceModel:
         self._human_axes = np.full((len(self.human_geoms), 3), np.nan)
         self._human_placements = [pin.SE3.Identity() for _ in self.human_geoms]
         self.chain = chain
-        self._compiled = None   # [d, M, H, t] of the last compiled critical_pair: the person pairs' witnesses
+        self._compiled = None   # [d, M, H, t, E] of every pair at the last compiled critical_pair
         if chain is not None:
-            from .compiled import capsule_person_distances
-            self._person_kernel = capsule_person_distances
-            nh = len(self.human_geoms)
-            self._person_k = np.flatnonzero(self.person_pair)            # pair index of (capsule, human) c * nh + h
-            assert np.array_equal(self.pair_robot[self._person_k] * nh + self.pair_human_row[self._person_k],
-                                  np.arange(len(self._person_k)))
-            self._fixture_k = np.flatnonzero(~self.person_pair).tolist()
+            from .compiled import BOX, CAPSULE, COAL_ANSWERS, PERSON, PairTable
+
+            kind = [PERSON if a < OBSTACLE_ID_OFFSET else BOX if self.obstacles[a - OBSTACLE_ID_OFFSET].kind == "box"
+                    else CAPSULE for _, a, _ in self.pair_info]
+            agent = [human_index(a, per) if a < OBSTACLE_ID_OFFSET else a - OBSTACLE_ID_OFFSET for _, a, _ in self.pair_info]
+            ends = [np.array([ob.center - 0.5 * ob.size, ob.center + 0.5 * ob.size], dtype=float) if ob.kind == "box"
+                    else np.array([ob.a, ob.b], dtype=float) for ob in self.obstacles]
+            self._pair_table = PairTable(chain, self.movable, self.pair_robot, kind, agent, np.reshape(ends, (-1, 2, 3)),
+                                         [ob.radius if ob.kind == "capsule" else 0.0 for ob in self.obstacles])
+            self._box_k = np.flatnonzero(np.array(kind) == BOX)   # coal answers those of an axis inside or parallel
+            self._coal_answers = COAL_ANSWERS
 
     def set_human(self, segments: np.ndarray) -> None:
         """Pose the human capsules from their world endpoints, shape (6 people, 2, 3) (m). Only the
@@ -286,14 +296,19 @@ class DistanceModel:
         return self._pair(k, human_segments, human_velocity)
 
     def _critical_pair_compiled(self, q, human_segments, human_velocity, among) -> CriticalPair:
-        rows = self._person_kernel(self.chain, q, human_segments, self.human_radii)   # [d, M, H, t]
-        dist = np.empty(len(self.pair_info))
-        dist[self._person_k] = rows[:, 0]
-        if self._fixture_k:
+        rows = self._pair_table(q, human_segments, self.human_radii)     # [d, M, H, t, E] per pair
+        dist = rows[:, 0]
+        if self._box_k.size and (rows[self._box_k, 7] == self._coal_answers).any():
+            # a robot axis inside a box (the signed distance) or parallel to its face (which point)
+            self.robot.forward(q)
             pin.updateGeometryPlacements(self.robot.model, self.robot.data, self.geom_model, self.geom_data)
-            gm, gd = self.geom_model, self.geom_data
-            for k in self._fixture_k:
-                dist[k] = pin.computeDistance(gm, gd, k).min_distance
+            for k in self._box_k[rows[self._box_k, 7] == self._coal_answers].tolist():
+                res = pin.computeDistance(self.geom_model, self.geom_data, k)
+                n = res.normal
+                rows[k, 0] = res.min_distance
+                rows[k, 1:4] = res.getNearestPoint1() - self.robot.capsules[self.pair_robot[k]].radius * n
+                rows[k, 4:7] = res.getNearestPoint2()
+                rows[k, 8:11] = self.robot.data.oMi[self.robot.capsule_joint[self.pair_robot[k]]].actInv(rows[k, 1:4])
         self._distances, self._person_distances = dist, None
         self._compiled = rows
         k = int(np.argmin(dist if among is None else np.where(among, dist, np.inf)))
@@ -339,25 +354,33 @@ class DistanceModel:
         return self.other_pairs(self.distances() < activation, human_segments, human_velocity)
 
     def _pair_compiled(self, k: int, ri: int, agent_id: int, agent_r: float, human_velocity: np.ndarray) -> CriticalPair:
-        """Person pair k from the compiled closest points of the two axes: the normal n from M to
-        H, the surfaces M + r_robot n and H - r_agent n, v_H at H's place t on its axis."""
-        row = self._compiled[int(np.searchsorted(self._person_k, k))]
+        """Pair k from the compiled closest points (`jssa.compiled.PairTable`): the normal n from M
+        to H, the surfaces M + r_robot n and H - r_agent n, a person's v_H at H's place t on its
+        axis (a fixture's is zero)."""
+        row = self._compiled[k]
         M, H, t = row[1:4].copy(), row[4:7].copy(), float(row[7])
         gap = H - M
         norm = math.sqrt(float(gap @ gap))
         n = gap / norm if norm > 1e-12 else _Z
         r = self.robot.capsules[ri].radius
-        vel = human_velocity[self.pair_human_row[k]]
-        return self._make_pair(float(self._distances[k]), ri, agent_id, agent_r, M, H, vel[0] + t * (vel[1] - vel[0]),
-                               M + r * n, H - agent_r * n)
+        if agent_id < OBSTACLE_ID_OFFSET:
+            vel = human_velocity[self.pair_human_row[k]]
+            v_H = vel[0] + t * (vel[1] - vel[0])
+        else:
+            v_H = np.zeros(3)
+        return self._make_pair(float(row[0]), ri, agent_id, agent_r, M, H, v_H, M + r * n, H - agent_r * n,
+                               row[8:11].copy())
 
     def _make_pair(self, distance: float, ri: int, agent_id: int, agent_r: float, M, H, v_H, robot_surface,
-                   agent_surface) -> CriticalPair:
+                   agent_surface, point_in_joint=None) -> CriticalPair:
+        """(`point_in_joint`: M in its joint's frame, or None: from the placements in robot.data)"""
         robot = self.robot
         cap = robot.capsules[ri]
         joint = robot.capsule_joint[ri]
+        if point_in_joint is None:
+            point_in_joint = robot.data.oMi[joint].actInv(M)
         return CriticalPair(distance=distance, robot_link=cap.id, agent_id=agent_id, joint_id=joint,
-                            point_in_joint=robot.data.oMi[joint].actInv(M), robot_point=M, agent_point=H,
+                            point_in_joint=point_in_joint, robot_point=M, agent_point=H,
                             agent_velocity=v_H, radius_sum=cap.radius + agent_r, robot_surface=robot_surface,
                             agent_surface=agent_surface)
 
@@ -367,7 +390,7 @@ class DistanceModel:
         velocities at H's place s on the axis, v_H = v_a + s (v_b - v_a)."""
         robot = self.robot
         ri, agent_id, agent_r = self.pair_info[k]
-        if self._compiled is not None and agent_id < OBSTACLE_ID_OFFSET:
+        if self._compiled is not None:
             return self._pair_compiled(k, ri, agent_id, agent_r, human_velocity)
         res = self.geom_data.distanceResults[k]
         cap = robot.capsules[ri]

@@ -80,6 +80,7 @@ class MultiJSSAFilter(JSSAFilter):
     """JSSA with one constraint row per nearby pair (`activation`, m: pairs closer than it count)."""
 
     name = "jssa"
+    reads_placements = True   # (candidate_pairs: `RobotModel.capsule_motion_bounds`)
 
     def __init__(self, robot, params: IndexParams, tau: float, activation: float = 0.5):
         super().__init__(robot, params, tau)

@@ -399,6 +399,9 @@ class SafetyFilter:
     name = "none"
     needs_bounds = False
     """Whether `apply` uses U (`FilterInput.bounds`): the controller then computes it for the filter."""
+    reads_placements = False
+    """Whether `apply` reads the robot's kinematics of x_k from `robot.data` (`RobotModel.prepare`):
+    the controller then prepares them, which the compiled critical pair does not need."""
 
     def __init__(self, robot: RobotModel, params: IndexParams, tau: float):
         self.robot = robot

@@ -131,6 +131,54 @@ def test_person_distances_and_the_critical_pair_match_coal(robot, shape, chain, 
         np.testing.assert_allclose(b.agent_velocity, a.agent_velocity, atol=1e-6)
 
 
+POST = Obstacle("capsule", a=np.array([0.3, -0.6, 0.0]), b=np.array([0.3, -0.6, 1.4]), radius=0.05)
+
+
+def test_every_pair_s_distance_and_closest_points_match_coal_fixtures_included(robot, shape, chain, rng):
+    """The paper's pair table (fixture pairs of the base kept): every pair's distance, closest
+    points and M in its joint's frame, the table's and a post's pairs included; a posture with the
+    tool in the table gets coal's penetration."""
+    coal_dm = DistanceModel(robot, shape.radii, [TABLE, POST])
+    fast_dm = DistanceModel(robot, shape.radii, [TABLE, POST], chain=chain)
+    fixture = ~coal_dm.person_pair
+    inside = 0
+    for i in range(60):
+        q, dq, ddq = _state(robot, rng, spread=1.5)
+        robot.forward(q)
+        seg = human_capsules(_person(rng), shape)
+        vel = rng.normal(size=seg.shape)
+        coal_dm.critical_pair(seg, vel)
+        fast_dm.critical_pair(seg, vel, q=q)
+        np.testing.assert_allclose(fast_dm.distances(), coal_dm.distances(), atol=1e-9)
+        inside += int((coal_dm.distances()[fixture] < 0).any())
+        for k in np.flatnonzero(fixture & coal_dm.movable_pair).tolist():
+            a, b = coal_dm.pair(k, seg, vel), fast_dm.pair(k, seg, vel)
+            if a.distance > 0:    # (inside, the points are coal's in both)
+                np.testing.assert_allclose(b.robot_point, a.robot_point, atol=1e-8)
+                np.testing.assert_allclose(b.agent_point, a.agent_point, atol=1e-8)
+            np.testing.assert_allclose(b.point_in_joint, a.point_in_joint, atol=1e-8)
+            np.testing.assert_array_equal(b.agent_velocity, np.zeros(3))
+    assert inside >= 3   # the random postures put the arm into the table or the post now and then
+
+
+def test_the_compiled_box_distance_is_the_exact_minimum_along_the_axis(rng):
+    """`_segment_box` against a dense sampling of the segment: never above it, never below by
+    more than the sampling step allows; an axis that crosses the box is at 0."""
+    lo, hi = np.array([0.35, -0.6, 0.0]), np.array([0.75, 0.6, 0.9])
+    s_grid = np.linspace(0.0, 1.0, 20001)
+    for _ in range(200):
+        a, b = rng.uniform(-1.0, 2.0, 3), rng.uniform(-1.0, 2.0, 3)
+        s, g, _ = compiled._segment_box(a, b, lo, hi)
+        pts = a + s_grid[:, None] * (b - a)
+        sampled = np.linalg.norm(pts - np.clip(pts, lo, hi), axis=1).min()
+        p = a + s * (b - a)
+        assert g == pytest.approx(np.linalg.norm(p - np.clip(p, lo, hi)), abs=1e-12)
+        assert g <= sampled + 1e-12
+        assert g >= sampled - np.linalg.norm(b - a) / 20000
+    s, g, _ = compiled._segment_box(np.array([0.5, 0.0, -1.0]), np.array([0.5, 0.0, 2.0]), lo, hi)
+    assert g == 0.0
+
+
 def test_the_guard_s_rows_and_command_match_the_reference(robot, shape, chain, rng):
     dm = DistanceModel(robot, shape.radii, [TABLE], static_fixture_pairs=False)
     among = dm.person_pair & dm.movable_pair
