@@ -37,7 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .safety import RHO_MIN
+from .geometry import CriticalPair
+from .safety import RHO_MIN, FilterOutput
 
 try:  # numba is a dependency; without it (an unusual install) the reference step runs
     import numba
@@ -965,18 +966,20 @@ axis reaches into the box (the signed distance is coal's penetration depth), or 
 axis lies parallel to the box's closest face within FLAT (the closest point is not unique: coal's
 choice is kept, so that both backends guard the same point; a capsule no joint moves has the same
 row at every point of its axis)."""
-FLAT = 1e-5
-"""m: an axis whose distance to a box varies less than this along the closest piece of it lies
-parallel to the box's face."""
+FLAT = 1e-9
+"""m: an axis whose distance to a box varies less than this along a piece of it at the least
+distance lies parallel to the box's face (coal's GJK, at its tolerance of 1e-9, may answer any
+point of that piece)."""
 
 
 @njit(cache=True, nogil=True)
 def _segment_box(a, b, lo, hi):
     """The closest point of segment [a, b] to the axis-aligned box [lo, hi]: (s, g, flat) with the
     point a + s (b - a), g its distance to the box (0: the segment reaches into the box) and flat
-    whether the distance varies less than FLAT along the piece s lies on (the closest point is not
-    unique). The squared distance is convex and piecewise quadratic in s, its pieces split where
-    the point crosses a face's plane: the exact minimum of each piece, the least of them."""
+    whether the distance stays within FLAT of g along a whole piece (below) at that distance: the
+    closest point is not unique. The squared distance is convex and piecewise quadratic in s, its
+    pieces split where the point crosses a face's plane: the exact minimum of each piece, the least
+    of them."""
     cuts = np.empty(8)
     cuts[0], cuts[1] = 0.0, 1.0
     n = 2
@@ -989,7 +992,9 @@ def _segment_box(a, b, lo, hi):
                     cuts[n] = s
                     n += 1
     cuts = np.sort(cuts[:n])
-    best, best_s, spread = np.inf, 0.0, 0.0
+    low = np.empty(n - 1)    # per piece: its least squared distance and the larger of its ends'
+    top = np.empty(n - 1)
+    best, best_s = np.inf, 0.0
     for j in range(n - 1):
         s0, s1 = cuts[j], cuts[j + 1]
         mid = 0.5 * (s0 + s1)
@@ -1004,12 +1009,15 @@ def _segment_box(a, b, lo, hi):
                 num += di * (a[i] - hi[i])
                 den += di * di
         s = s0 if den == 0.0 else min(max(-num / den, s0), s1)
-        f = _box_gap2(a, b, lo, hi, s)
-        if f < best:
-            best, best_s = f, s
-            spread = max(_box_gap2(a, b, lo, hi, s0), _box_gap2(a, b, lo, hi, s1)) if s1 > s0 else np.inf
+        low[j] = _box_gap2(a, b, lo, hi, s)
+        top[j] = max(_box_gap2(a, b, lo, hi, s0), _box_gap2(a, b, lo, hi, s1)) if s1 > s0 else np.inf
+        if low[j] < best:
+            best, best_s = low[j], s
     g = math.sqrt(best)
-    return best_s, g, math.sqrt(spread) - g < FLAT
+    flat = False
+    for j in range(n - 1):
+        flat = flat or (math.sqrt(low[j]) - g < 1e-15 and math.sqrt(top[j]) - g < FLAT)
+    return best_s, g, flat
 
 
 @njit(cache=True, nogil=True)
@@ -1094,6 +1102,106 @@ class PairTable:
                                c.capsule_ends, c.capsule_radius, self.movable, q, self.pair_robot, self.pair_kind,
                                self.pair_agent,
                                human_segments, human_radii, self.fixtures, self.fixture_radius)
+
+
+# ---- the paper's single-pair tick in one kernel (jssa.safety.JSSAFilter) ---------------------
+@njit(cache=True, nogil=True)
+def _single_pair_tick(parent, Rp, pp, axis, v_index, support, cap_joint, cap_ends, cap_radius, cap_movable,
+                      pair_robot, pair_kind, pair_agent, pair_radius, fixtures, fixture_radius, q, dq, ddq, u_nom,
+                      segs, vels, h_radii, P, credit_robot, rate_closing, jmax, amax, C):
+    """Every pair (`_pair_distances`), the closest one's surfaces and v_H, its row (`_critical_row`),
+    U (`_admissible_jerk`) and the nominal jerk clipped to U: (rows, out), out as laid out by
+    `SinglePairTick`; out[0] = -1: a box pair that coal answers (nothing else computed)."""
+    n = dq.shape[0]
+    rows = _pair_distances(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, cap_radius, cap_movable, q, pair_robot,
+                           pair_kind, pair_agent, segs, h_radii, fixtures, fixture_radius)
+    out = np.empty(4 * n + 30)
+    k = 0
+    for i in range(rows.shape[0]):
+        if pair_kind[i] == BOX and rows[i, 7] == COAL_ANSWERS:
+            out[0] = -1.0
+            return rows, out
+        if rows[i, 0] < rows[k, 0]:
+            k = i
+    c = pair_robot[k]
+    r_robot, r_agent = cap_radius[c], pair_radius[k]
+    v_H = np.zeros(3)
+    if pair_kind[k] == PERSON:
+        h, t = pair_agent[k], rows[k, 7]
+        for x in range(3):
+            v_H[x] = vels[h, 0, x] + t * (vels[h, 1, x] - vels[h, 0, x])
+    g0, g1, g2 = rows[k, 4] - rows[k, 1], rows[k, 5] - rows[k, 2], rows[k, 6] - rows[k, 3]
+    norm = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+    nx, ny, nz = (g0 / norm, g1 / norm, g2 / norm) if norm > 1e-12 else (0.0, 0.0, 1.0)
+    row = _critical_row(parent, Rp, pp, axis, v_index, support, cap_joint[c], rows[k, 8:11], q, dq, ddq, rows[k, 4:7],
+                        v_H, r_robot + r_agent, P, credit_robot, rate_closing)
+    lo, hi = out[n + 13:2 * n + 13], out[2 * n + 13:3 * n + 13]
+    _admissible_jerk(q, dq, ddq, jmax, amax, P[5], C, lo, hi)
+    u0 = out[3 * n + 13:4 * n + 13]
+    Lu0, clipped = 0.0, 0.0
+    for i in range(n):
+        u0[i] = min(max(u_nom[i], lo[i]), hi[i])
+        clipped = 1.0 if u0[i] != u_nom[i] else clipped
+        Lu0 += row[i] * u0[i]
+    out[:n + 13] = row                           # L | S | phi | d-dot | d-ddot | delta
+    e = 4 * n + 13
+    out[e], out[e + 1], out[e + 2] = k, 1.0 if Lu0 >= row[n] else 0.0, clipped
+    dv2 = row[n + 7] ** 2 + row[n + 8] ** 2 + row[n + 9] ** 2
+    da2 = row[n + 10] ** 2 + row[n + 11] ** 2 + row[n + 12] ** 2
+    out[e + 3], out[e + 4] = math.sqrt(dv2), math.sqrt(da2)
+    out[e + 5:e + 8] = v_H
+    for x, nn in ((0, nx), (1, ny), (2, nz)):
+        out[e + 8 + x] = rows[k, 1 + x] + r_robot * nn       # the robot's surface point
+        out[e + 11 + x] = rows[k, 4 + x] - r_agent * nn      # the agent's
+    out[e + 14:e + 17] = rows[k, 1:4]
+    return rows, out
+
+
+class SinglePairTick:
+    """The paper's jssa on its critical pair, one kernel per tick (`_single_pair_tick`) where the
+    reference takes `DistanceModel.critical_pair`, U and `JSSAFilter.__call__`: `tick(q, dq, ddq,
+    u_nom, human_segments, human_velocity) -> (pair, FilterOutput, U)`, the same figures as the
+    compiled pieces (the QP (14), on the ticks that need it, is the filter's piqp). A tick on which
+    coal must answer a box pair runs those pieces instead."""
+
+    def __init__(self, chain: SerialChain, distance, jssa_filter, row: CompiledRow, box: JerkBox):
+        self.chain, self.distance, self.filter, self.row, self.box = chain, distance, jssa_filter, row, box
+        t = distance._pair_table
+        self.pair_radius = np.array([r for _, _, r in distance.pair_info], dtype=float)
+        robot = distance.robot
+        # per pair, what its CriticalPair says of it: robot link id, agent id, joint, radius sum
+        self.pair_fixed = [(robot.capsules[ri].id, a, int(robot.capsule_joint[ri]), robot.capsules[ri].radius + r)
+                           for ri, a, r in distance.pair_info]
+        self._args = (chain.parent, chain.R_placement, chain.p_placement, chain.axis, chain.v_index, chain.support,
+                      chain.capsule_joint, chain.capsule_ends, chain.capsule_radius, t.movable, t.pair_robot,
+                      t.pair_kind, t.pair_agent, self.pair_radius, t.fixtures, t.fixture_radius)
+        self._h_radii = np.ascontiguousarray(distance.human_radii, dtype=float)
+        self.n = chain.nv
+
+    def __call__(self, q, dq, ddq, u_nom, human_segments, human_velocity):
+        dm, f, n = self.distance, self.filter, self.n
+        rows, out = _single_pair_tick(*self._args, q, dq, ddq, u_nom, human_segments, human_velocity, self._h_radii,
+                                      self.row.P, self.row.credit_robot, self.row.rate_closing, self.box.jmax,
+                                      self.box.amax, self.box.C)
+        if out[0] == -1.0:   # coal answers a box pair: the pieces
+            pair = dm.critical_pair(human_segments, human_velocity, q=q)
+            bounds = self.box(q, dq, ddq)
+            return pair, f(q, dq, ddq, u_nom, pair, bounds=bounds), bounds
+        e = 4 * n + 13
+        S, phi, d_dot, d_ddot = out[n:n + 4].tolist()
+        k, keeps, clipped, rel_v, rel_a = out[e:e + 5].tolist()
+        k = int(k)
+        dm.take_compiled(rows, k)
+        link, agent, joint, radius = self.pair_fixed[k]
+        d = rows[k, 0].item()
+        pair = CriticalPair(d, link, agent, joint, rows[k, 8:11], out[e + 14:e + 17], rows[k, 4:7], out[e + 5:e + 8],
+                            radius, out[e + 8:e + 11], out[e + 11:e + 14])
+        lo, hi = out[n + 13:2 * n + 13], out[2 * n + 13:3 * n + 13]
+        if keeps:    # the nominal clipped to U keeps the constraint
+            return pair, FilterOutput(out[3 * n + 13:4 * n + 13], clipped == 1.0, False, d, d_dot, d_ddot, phi, rel_v,
+                                      rel_a), (lo, hi)
+        u, infeasible = f.qp.solve(u_nom, out[:n], S, lo, hi)
+        return pair, FilterOutput(u, True, infeasible, d, d_dot, d_ddot, phi, rel_v, rel_a), (lo, hi)
 
 
 # ---- the guard's rows at once (jssa.guard.GuardFilter.__call__) ---------------------------
@@ -1220,11 +1328,14 @@ def warm_up() -> float:
     # the paper's filter: its critical point's row and U (jssa.safety.JSSAFilter.constraint_row)
     paper = Controller(RobotModel(), "home", ControllerConfig(paper=True), [table], start=np.radians([0, 30, -10, 0, -60, 0]))
     for x in (2.0, 0.5):
-        paper.step(HumanPose(x, 0.0, math.pi))
+        tick = paper.step(HumanPose(x, 0.0, math.pi))
+    # and its pieces, which a tick runs when coal answers a box pair (`SinglePairTick`)
+    segs, vel = tick.human_segments, np.zeros_like(tick.human_segments)
+    pair = paper.distance.critical_pair(segs, vel, q=paper.q)
+    paper.filter(paper.q, paper.dq, paper.ddq, tick.u, pair, bounds=paper.filter.jerk_box(paper.q, paper.dq, paper.ddq))
     # the shield's brake path (its kernel runs only once a brake can come near a person: d_person
     # 0 makes it run here) and its clearance of a path, which the ticks above need not reach
     shield = ctrl.shield
-    segs, vel = tick.human_segments, np.zeros_like(tick.human_segments)
     shield.brake_clearance(ctrl.q, ctrl.dq + 0.1, ctrl.ddq, segs, vel, 0.0, 0.0, np.empty(len(segs)))
     shield.clearance(np.array([ctrl.q]), np.zeros(1), segs, vel)
     return time.perf_counter() - t0

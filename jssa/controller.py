@@ -124,7 +124,7 @@ class Controller:
                                    backend=cfg.backend)
         self.task = task if isinstance(task, Task) else make_task(task, robot, self.planner, waypoints, segment_time,
                                                                   self.config.paper)
-        self.filter, self.shield = self._make_filter(self.config.algorithm, self.config.params, self.config.constraints)
+        self._use_filter(*self._make_filter(self.config.algorithm, self.config.params, self.config.constraints))
         self.buffer = JerkBuffer(robot.nq)
         self.velocity = VelocityEstimator()
         self.start = robot.home.copy() if start is None else np.asarray(start, dtype=float)
@@ -151,7 +151,7 @@ class Controller:
                 raise
         else:
             new = self._make_filter(name, params, constraints)
-        self.filter, self.shield = new
+        self._use_filter(*new)
         cfg.algorithm = name
         cfg.params = params
         cfg.constraints = constraints
@@ -168,6 +168,12 @@ class Controller:
         return controller_filter(name, self.robot, params, cfg.tau, paper=cfg.paper, constraints=constraints,
                                  activation=cfg.activation, guard=cfg.guard, distance=self.distance,
                                  chain=self.chain, task=self.task.name)
+
+    def _use_filter(self, safety_filter, shield) -> None:
+        """The filter and shield the ticks run, and the filter's whole step in one compiled call
+        when it has one (the paper's single pair: `SafetyFilter.single_pair_tick`)."""
+        self.filter, self.shield = safety_filter, shield
+        self._single_pair_tick = safety_filter.single_pair_tick(self.distance) if shield is None else None
 
     @property
     def guarded(self) -> bool:
@@ -362,16 +368,19 @@ class Controller:
 
         # safety: the critical pair at x_k, then the filter
         t1 = time.perf_counter()
-        if self.chain is None or self.filter.reads_placements:  # (the compiled pairs need no pinocchio kinematics)
-            self.robot.prepare(self.q, self.dq, self.ddq)  # placements and derivatives, once per tick
         self._x_k = (self.q, self.dq, self.ddq)
-        # (the guard's critical pair is the closest person pair an arm motion can change)
-        pair = self.distance.critical_pair(segments, vel, self._person_pairs if guarded else None,
-                                           q=self.q if self.chain is not None else None)
-        # U, for the filters that use it and the shield (the filter's own, compiled or the reference)
-        bounds = self.filter.jerk_box(self.q, self.dq, self.ddq) if self.filter.needs_bounds else None
-        out = self.filter.apply(FilterInput(self.q, self.dq, self.ddq, u_nom, pair, self.distance, segments, vel,
-                                            bounds, self.config.activation))
+        if self._single_pair_tick is not None:  # the paper's single pair, compiled: one call
+            pair, out, bounds = self._single_pair_tick(self.q, self.dq, self.ddq, u_nom, segments, vel)
+        else:
+            if self.chain is None or self.filter.reads_placements:  # (the compiled pairs need no pinocchio kinematics)
+                self.robot.prepare(self.q, self.dq, self.ddq)  # placements and derivatives, once per tick
+            # (the guard's critical pair is the closest person pair an arm motion can change)
+            pair = self.distance.critical_pair(segments, vel, self._person_pairs if guarded else None,
+                                               q=self.q if self.chain is not None else None)
+            # U, for the filters that use it and the shield (the filter's own, compiled or the reference)
+            bounds = self.filter.jerk_box(self.q, self.dq, self.ddq) if self.filter.needs_bounds else None
+            out = self.filter.apply(FilterInput(self.q, self.dq, self.ddq, u_nom, pair, self.distance, segments, vel,
+                                                bounds, self.config.activation))
         u, braked = out.u, False
         if guarded:  # the braking shield: keep u only if the arm can still stop clear of everyone
             u, braked = self.shield(self._x_k, out.u, *bounds, segments, vel, pair.distance)

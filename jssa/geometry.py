@@ -309,11 +309,17 @@ class DistanceModel:
                 rows[k, 1:4] = res.getNearestPoint1() - self.robot.capsules[self.pair_robot[k]].radius * n
                 rows[k, 4:7] = res.getNearestPoint2()
                 rows[k, 8:11] = self.robot.data.oMi[self.robot.capsule_joint[self.pair_robot[k]]].actInv(rows[k, 1:4])
-        self._distances, self._person_distances = dist, None
-        self._compiled = rows
         k = int(np.argmin(dist if among is None else np.where(among, dist, np.inf)))
-        self._closest = k
+        self.take_compiled(rows, k)
         return self._pair(k, human_segments, human_velocity)
+
+    def take_compiled(self, rows: np.ndarray, k: int) -> None:
+        """The pairs of this tick as a compiled kernel found them (`jssa.compiled.PairTable`'s rows,
+        every pair's [d, M, H, t, E]) and the critical one, k: what `distances`, `pair` and the
+        rest then read."""
+        self._distances, self._person_distances = rows[:, 0], None
+        self._compiled = rows
+        self._closest = k
 
     def distances(self) -> np.ndarray:
         """The surface distance of every pair (m), from the last `critical_pair` call (read once

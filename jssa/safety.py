@@ -428,6 +428,11 @@ class SafetyFilter:
         self._point = point
         self.jerk_box = JerkBox(self.robot.limits, self.tau)
 
+    def single_pair_tick(self, distance: DistanceModel):
+        """The whole safety step of this filter on `distance`'s critical pair as one compiled call
+        (`jssa.compiled.SinglePairTick`), or None: the controller runs the pieces."""
+        return None
+
     def admissible(self, q, dq, ddq, bounds=None) -> tuple[np.ndarray, np.ndarray]:
         """U at x_k: `bounds` when the caller computed it (the controller shares it with the
         shield), else `jerk_box(q, dq, ddq)`."""
@@ -501,6 +506,16 @@ class JSSAFilter(SafetyFilter):
             from .compiled import CompiledRow
 
             self._row = CompiledRow(chain, self.params, self.tau)
+
+    def single_pair_tick(self, distance: DistanceModel):
+        """With the compiled row, on a compiled DistanceModel, for this class's own single-pair
+        step (not a subclass's rows): the step in one kernel (`jssa.compiled.SinglePairTick`)."""
+        own = type(self).apply is SafetyFilter.apply and type(self).__call__ is JSSAFilter.__call__
+        if self._row is None or distance.chain is None or not own:
+            return None
+        from .compiled import SinglePairTick
+
+        return SinglePairTick(distance.chain, distance, self, self._row, self.jerk_box)
 
     def constraint_row(self, q, dq, ddq, pair: CriticalPair):
         """(L, S, phi, d-dot, d-ddot, delta) of one pair: the index (6) at x_k, Delta (11) and the

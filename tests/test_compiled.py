@@ -179,6 +179,56 @@ def test_the_compiled_box_distance_is_the_exact_minimum_along_the_axis(rng):
     assert g == 0.0
 
 
+def test_the_paper_s_single_pair_tick_in_one_kernel_is_its_pieces(robot, shape, chain, rng):
+    """`SinglePairTick` (pairs, critical pair, row, U and the clipped nominal in one call) against
+    the compiled pieces it replaces, on random states with the table: the same pair, command,
+    index and U; the QP ticks and the ticks where coal answers a box pair included."""
+    dm = DistanceModel(robot, shape.radii, [TABLE], chain=chain)
+    f = JSSAFilter(robot, IndexParams(), 0.008)
+    f.use_compiled(chain)
+    tick = f.single_pair_tick(dm)
+    assert tick is not None
+    solved = coal = 0
+    for i in range(80):
+        q, dq, ddq = _state(robot, rng)
+        if i % 10 == 0:   # the start posture of pick_place: the upper arm parallel to the table's top
+            q = np.radians([0.0, 0.0, 0.0, 0.0, -90.0, 0.0])
+        seg = human_capsules(_person(rng), shape)
+        vel = rng.normal(scale=0.5, size=seg.shape)
+        u_nom = rng.uniform(-1.0, 1.0, 6) * robot.limits.jerk
+        pair, out, (lo, hi) = tick(q, dq, ddq, u_nom, seg, vel)
+        d_fast = dm.distances().copy()
+        coal += bool((dm._compiled[dm._box_k, 7] == compiled.COAL_ANSWERS).any())
+        ref_pair = dm.critical_pair(seg, vel, q=q)
+        ref = f(q, dq, ddq, u_nom, ref_pair, bounds=f.jerk_box(q, dq, ddq))
+        np.testing.assert_allclose(d_fast, dm.distances(), atol=1e-12)
+        assert (pair.robot_link, pair.agent_id, pair.joint_id) == (ref_pair.robot_link, ref_pair.agent_id,
+                                                                   ref_pair.joint_id)
+        for name in ("point_in_joint", "robot_point", "agent_point", "agent_velocity", "robot_surface", "agent_surface"):
+            np.testing.assert_allclose(getattr(pair, name), getattr(ref_pair, name), atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(out.u, ref.u, atol=1e-9)
+        assert (out.active, out.infeasible) == (ref.active, ref.infeasible)
+        for name in ("d", "d_dot", "d_ddot", "phi", "rel_velocity", "rel_acceleration"):
+            assert getattr(out, name) == pytest.approx(getattr(ref, name), abs=1e-12), name
+        np.testing.assert_array_equal(lo, f.jerk_box(q, dq, ddq)[0])
+        np.testing.assert_array_equal(hi, f.jerk_box(q, dq, ddq)[1])
+        solved += bool(out.active and not np.array_equal(out.u, np.clip(u_nom, lo, hi)))
+    assert solved >= 5 and coal >= 8
+
+
+def test_only_the_paper_s_own_single_pair_filter_runs_in_one_kernel(robot):
+    """The guard, every pair, cbf (its own bound), ssa, ssm and the reference run the pieces."""
+    one = {}
+    for algo, paper, constraints, backend in [("jssa", True, "single", "compiled"), ("jssa", True, "all", "compiled"),
+                                              ("jssa", False, "single", "compiled"), ("cbf", False, "single", "compiled"),
+                                              ("ssa", False, "single", "compiled"), ("ssm", False, "single", "compiled"),
+                                              ("jssa", True, "single", "reference")]:
+        ctrl = Controller(robot, "home", ControllerConfig(algorithm=algo, paper=paper, constraints=constraints,
+                                                          backend=backend), [TABLE])
+        one[(algo, paper, constraints, backend)] = ctrl._single_pair_tick is not None
+    assert [k for k, v in one.items() if v] == [("jssa", True, "single", "compiled")]
+
+
 def test_the_guard_s_rows_and_command_match_the_reference(robot, shape, chain, rng):
     dm = DistanceModel(robot, shape.radii, [TABLE], static_fixture_pairs=False)
     among = dm.person_pair & dm.movable_pair
