@@ -251,6 +251,14 @@ class CBFFilter(JSSAFilter):
         super().__init__(robot, params, tau)
         self.cbf = cbf or CBFParams()
 
+    def use_compiled(self, chain) -> None:
+        """As JSSA's, the row compiled with the barrier's bound (`jssa.compiled.CompiledRow`)."""
+        super().use_compiled(chain)
+        if chain is not None:
+            from .compiled import CompiledRow
+
+            self._row = CompiledRow(chain, self.params, self.tau, barrier=self.cbf.gamma)
+
     def bound(self, phi: float, d: float, d_dot: float, delta: np.ndarray, pair: CriticalPair) -> float:
         """The barrier rule: phi(x_{k+1}) <= (1 - gamma) phi(x_k), every tick, either sign."""
         return (1.0 - self.cbf.gamma) * phi

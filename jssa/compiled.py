@@ -442,9 +442,10 @@ def _person_pairs(K, caps, cap_radius, segs, vels, h_radii, tau):
 # ---- the rows (jssa.guard.jssa_rows) -------------------------------------------------------
 @njit(cache=True, nogil=True)
 def _jssa_rows(idx, delta, Delta, v_H, radius, BJ, phi, d, d_dot, d_min, l1, l2, eta, kappa, credit_robot,
-               rate_closing, tau, rho_min, L, S):
+               rate_closing, tau, rho_min, L, S, barrier=-1.0):
     """`jssa.guard.jssa_rows` (the switching bound of `batch_index_bound`, then the row of
-    `index_times_distance` and `linearized_constraint`) of the pairs idx, into the rows of L, S."""
+    `index_times_distance` and `linearized_constraint`) of the pairs idx, into the rows of L, S.
+    `barrier` = gamma in (0, 1]: the CBF's bound (1 - gamma) phi instead (`jssa.baselines.CBFFilter`)."""
     n = BJ.shape[2]
     grad = np.empty(9)
     for row in range(idx.shape[0]):
@@ -475,6 +476,8 @@ def _jssa_rows(idx, delta, Delta, v_H, radius, BJ, phi, d, d_dot, d_min, l1, l2,
             else:
                 fall = max(fall, 0.0 * phi[k])
         b = 0.0 if phi[k] <= 0.0 else max(0.0, ref - fall)
+        if barrier >= 0.0:
+            b = (1.0 - barrier) * phi[k]
         # the row (index_times_distance and linearized_constraint)
         dpx, dpy, dpz = Delta[k, 0], Delta[k, 1], Delta[k, 2]
         dvx, dvy, dvz = Delta[k, 3], Delta[k, 4], Delta[k, 5]
@@ -543,7 +546,7 @@ def _critical_row(parent, Rp, pp, axis, v_index, support, k, E, q, dq, ddq, H, v
     L = out[:n].reshape(1, n)
     S = out[n:n + 1]
     _jssa_rows(np.zeros(1, dtype=np.int64), delta, Delta, vh, radii, BJ, fig[3], fig[0], fig[1], d_min, l1, l2, eta,
-               kappa, credit_robot, rate_closing, tau, rho_min, L, S)
+               kappa, credit_robot, rate_closing, tau, rho_min, L, S, P[7])
     out[n + 1], out[n + 2], out[n + 3] = fig[3, 0], d_dot, d_ddot
     out[n + 4:] = delta[0]
     return out
@@ -552,11 +555,13 @@ def _critical_row(parent, Rp, pp, axis, v_index, support, k, E, q, dq, ddq, H, v
 class CompiledRow:
     """`jssa.safety.JSSAFilter.constraint_row` compiled, for one chain and index parameters p at
     one tau: `row(q, dq, ddq, pair) -> (L, S, phi, d-dot, d-ddot, delta)` for the CriticalPair
-    `pair` (the switching bound of `index_bound` with p's credit and rate)."""
+    `pair` (the switching bound of `index_bound` with p's credit and rate; with `barrier` = gamma,
+    the CBF's (1 - gamma) phi)."""
 
-    def __init__(self, chain: SerialChain, p, tau: float):
+    def __init__(self, chain: SerialChain, p, tau: float, barrier: float | None = None):
         self.chain = chain
-        self.P = np.array([p.d_min, p.lambda1, p.lambda2, p.eta, p.kappa, tau, RHO_MIN])
+        self.P = np.array([p.d_min, p.lambda1, p.lambda2, p.eta, p.kappa, tau, RHO_MIN,
+                           -1.0 if barrier is None else barrier])
         self.credit_robot, self.rate_closing = p.credit == "robot", p.rate == "closing"
 
     def __call__(self, q, dq, ddq, pair) -> tuple:
@@ -1079,11 +1084,14 @@ def _pair_distances(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, cap_radi
 
 class PairTable:
     """Every robot capsule x agent pair of a `jssa.geometry.DistanceModel` for the kernel: per pair
-    its robot capsule, the kind of its agent (PERSON, BOX, CAPSULE) and the agent's row (a person
-    capsule's, or a fixture's); the fixtures as (lo, hi) corners (a box) or axis ends (a capsule)."""
+    its robot capsule, the kind of its agent (PERSON, BOX, CAPSULE), the agent's row (a person
+    capsule's, or a fixture's) and radius; the fixtures as (lo, hi) corners (a box) or axis ends (a
+    capsule)."""
 
-    def __init__(self, chain: SerialChain, movable, pair_robot, pair_kind, pair_agent, fixtures, fixture_radius):
+    def __init__(self, chain: SerialChain, movable, pair_robot, pair_kind, pair_agent, pair_radius, fixtures,
+                 fixture_radius):
         self.chain = chain
+        self.pair_radius = np.ascontiguousarray(pair_radius, dtype=float)   # per pair: the agent's radius
         self.movable = np.ascontiguousarray(movable, dtype=np.bool_)   # per capsule (`jssa.geometry.movable_capsules`)
         self.pair_robot = np.ascontiguousarray(pair_robot, dtype=np.int64)
         self.pair_kind = np.ascontiguousarray(pair_kind, dtype=np.int64)
@@ -1100,60 +1108,92 @@ class PairTable:
         c = self.chain
         return _pair_distances(c.parent, c.R_placement, c.p_placement, c.axis, c.v_index, c.capsule_joint,
                                c.capsule_ends, c.capsule_radius, self.movable, q, self.pair_robot, self.pair_kind,
-                               self.pair_agent,
-                               human_segments, human_radii, self.fixtures, self.fixture_radius)
+                               self.pair_agent, human_segments, human_radii, self.fixtures, self.fixture_radius)
+
+    def critical(self, q, human_segments: np.ndarray, human_velocity: np.ndarray, human_radii: np.ndarray,
+                 among: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(rows, closest): every pair as `__call__` gives them, and the closest of the pairs where
+        `among` (bool per pair) holds, as laid out by `_closest` (closest[0] = -1: a box pair that
+        coal answers, nothing else computed)."""
+        c = self.chain
+        return _critical_pair(c.parent, c.R_placement, c.p_placement, c.axis, c.v_index, c.capsule_joint,
+                              c.capsule_ends, c.capsule_radius, self.movable, q, self.pair_robot, self.pair_kind,
+                              self.pair_agent, self.pair_radius, human_segments, human_velocity, human_radii,
+                              self.fixtures, self.fixture_radius, among)
+
+
+@njit(cache=True, nogil=True)
+def _closest(rows, among, pair_robot, pair_kind, pair_agent, pair_radius, cap_radius, vels, out):
+    """The closest pair k of the pairs where `among` holds, into out (10,): [k, v_H, the robot's
+    surface point M + r_robot n, the agent's H - r_agent n], n the unit normal from M to H and v_H
+    a person's at H's place t on its axis (zero for a fixture); out[0] = -1 when a box pair is one
+    that coal answers (COAL_ANSWERS)."""
+    k = -1
+    for i in range(rows.shape[0]):
+        if pair_kind[i] == BOX and rows[i, 7] == COAL_ANSWERS:
+            out[0] = -1.0
+            return -1
+        if among[i] and (k < 0 or rows[i, 0] < rows[k, 0]):
+            k = i
+    out[0] = k
+    c = pair_robot[k]
+    r_robot, r_agent = cap_radius[c], pair_radius[k]
+    for x in range(3):
+        out[1 + x] = 0.0
+    if pair_kind[k] == PERSON:
+        h, t = pair_agent[k], rows[k, 7]
+        for x in range(3):
+            out[1 + x] = vels[h, 0, x] + t * (vels[h, 1, x] - vels[h, 0, x])
+    g0, g1, g2 = rows[k, 4] - rows[k, 1], rows[k, 5] - rows[k, 2], rows[k, 6] - rows[k, 3]
+    norm = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+    nx, ny, nz = (g0 / norm, g1 / norm, g2 / norm) if norm > 1e-12 else (0.0, 0.0, 1.0)
+    for x, nn in ((0, nx), (1, ny), (2, nz)):
+        out[4 + x] = rows[k, 1 + x] + r_robot * nn
+        out[7 + x] = rows[k, 4 + x] - r_agent * nn
+    return k
+
+
+@njit(cache=True, nogil=True)
+def _critical_pair(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, cap_radius, cap_movable, q, pair_robot,
+                   pair_kind, pair_agent, pair_radius, segs, vels, h_radii, fixtures, fixture_radius, among):
+    rows = _pair_distances(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, cap_radius, cap_movable, q, pair_robot,
+                           pair_kind, pair_agent, segs, h_radii, fixtures, fixture_radius)
+    closest = np.empty(10)
+    _closest(rows, among, pair_robot, pair_kind, pair_agent, pair_radius, cap_radius, vels, closest)
+    return rows, closest
 
 
 # ---- the paper's single-pair tick in one kernel (jssa.safety.JSSAFilter) ---------------------
 @njit(cache=True, nogil=True)
 def _single_pair_tick(parent, Rp, pp, axis, v_index, support, cap_joint, cap_ends, cap_radius, cap_movable,
                       pair_robot, pair_kind, pair_agent, pair_radius, fixtures, fixture_radius, q, dq, ddq, u_nom,
-                      segs, vels, h_radii, P, credit_robot, rate_closing, jmax, amax, C):
-    """Every pair (`_pair_distances`), the closest one's surfaces and v_H, its row (`_critical_row`),
-    U (`_admissible_jerk`) and the nominal jerk clipped to U: (rows, out), out as laid out by
-    `SinglePairTick`; out[0] = -1: a box pair that coal answers (nothing else computed)."""
+                      segs, vels, h_radii, among, P, credit_robot, rate_closing, jmax, amax, C):
+    """Every pair (`_pair_distances`), the closest one (`_closest`), its row (`_critical_row`), U
+    (`_admissible_jerk`) and the nominal jerk clipped to U: (rows, out), out as laid out by
+    `SinglePairTick`; out[4 n + 7] = -1: a box pair that coal answers (nothing else computed)."""
     n = dq.shape[0]
     rows = _pair_distances(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, cap_radius, cap_movable, q, pair_robot,
                            pair_kind, pair_agent, segs, h_radii, fixtures, fixture_radius)
-    out = np.empty(4 * n + 30)
-    k = 0
-    for i in range(rows.shape[0]):
-        if pair_kind[i] == BOX and rows[i, 7] == COAL_ANSWERS:
-            out[0] = -1.0
-            return rows, out
-        if rows[i, 0] < rows[k, 0]:
-            k = i
+    out = np.empty(4 * n + 17)   # L | S | phi | d-dot | d-ddot | lo | hi | u0 | flags | |dv| | |da| | closest
+    e = 4 * n + 7
+    k = _closest(rows, among, pair_robot, pair_kind, pair_agent, pair_radius, cap_radius, vels, out[e:])
+    if k < 0:
+        return rows, out
     c = pair_robot[k]
-    r_robot, r_agent = cap_radius[c], pair_radius[k]
-    v_H = np.zeros(3)
-    if pair_kind[k] == PERSON:
-        h, t = pair_agent[k], rows[k, 7]
-        for x in range(3):
-            v_H[x] = vels[h, 0, x] + t * (vels[h, 1, x] - vels[h, 0, x])
-    g0, g1, g2 = rows[k, 4] - rows[k, 1], rows[k, 5] - rows[k, 2], rows[k, 6] - rows[k, 3]
-    norm = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-    nx, ny, nz = (g0 / norm, g1 / norm, g2 / norm) if norm > 1e-12 else (0.0, 0.0, 1.0)
     row = _critical_row(parent, Rp, pp, axis, v_index, support, cap_joint[c], rows[k, 8:11], q, dq, ddq, rows[k, 4:7],
-                        v_H, r_robot + r_agent, P, credit_robot, rate_closing)
-    lo, hi = out[n + 13:2 * n + 13], out[2 * n + 13:3 * n + 13]
+                        out[e + 1:e + 4], cap_radius[c] + pair_radius[k], P, credit_robot, rate_closing)
+    lo, hi, u0 = out[n + 4:2 * n + 4], out[2 * n + 4:3 * n + 4], out[3 * n + 4:4 * n + 4]
     _admissible_jerk(q, dq, ddq, jmax, amax, P[5], C, lo, hi)
-    u0 = out[3 * n + 13:4 * n + 13]
     Lu0, clipped = 0.0, 0.0
     for i in range(n):
         u0[i] = min(max(u_nom[i], lo[i]), hi[i])
         clipped = 1.0 if u0[i] != u_nom[i] else clipped
         Lu0 += row[i] * u0[i]
-    out[:n + 13] = row                           # L | S | phi | d-dot | d-ddot | delta
-    e = 4 * n + 13
-    out[e], out[e + 1], out[e + 2] = k, 1.0 if Lu0 >= row[n] else 0.0, clipped
-    dv2 = row[n + 7] ** 2 + row[n + 8] ** 2 + row[n + 9] ** 2
+    out[:n + 4] = row[:n + 4]                    # L | S | phi | d-dot | d-ddot
+    dv2 = row[n + 7] ** 2 + row[n + 8] ** 2 + row[n + 9] ** 2      # (delta: row[n + 4:])
     da2 = row[n + 10] ** 2 + row[n + 11] ** 2 + row[n + 12] ** 2
-    out[e + 3], out[e + 4] = math.sqrt(dv2), math.sqrt(da2)
-    out[e + 5:e + 8] = v_H
-    for x, nn in ((0, nx), (1, ny), (2, nz)):
-        out[e + 8 + x] = rows[k, 1 + x] + r_robot * nn       # the robot's surface point
-        out[e + 11 + x] = rows[k, 4 + x] - r_agent * nn      # the agent's
-    out[e + 14:e + 17] = rows[k, 1:4]
+    out[4 * n + 4] = (1.0 if Lu0 >= row[n] else 0.0) + 2.0 * clipped
+    out[4 * n + 5], out[4 * n + 6] = math.sqrt(dv2), math.sqrt(da2)
     return rows, out
 
 
@@ -1167,38 +1207,30 @@ class SinglePairTick:
     def __init__(self, chain: SerialChain, distance, jssa_filter, row: CompiledRow, box: JerkBox):
         self.chain, self.distance, self.filter, self.row, self.box = chain, distance, jssa_filter, row, box
         t = distance._pair_table
-        self.pair_radius = np.array([r for _, _, r in distance.pair_info], dtype=float)
-        robot = distance.robot
-        # per pair, what its CriticalPair says of it: robot link id, agent id, joint, radius sum
-        self.pair_fixed = [(robot.capsules[ri].id, a, int(robot.capsule_joint[ri]), robot.capsules[ri].radius + r)
-                           for ri, a, r in distance.pair_info]
         self._args = (chain.parent, chain.R_placement, chain.p_placement, chain.axis, chain.v_index, chain.support,
                       chain.capsule_joint, chain.capsule_ends, chain.capsule_radius, t.movable, t.pair_robot,
-                      t.pair_kind, t.pair_agent, self.pair_radius, t.fixtures, t.fixture_radius)
+                      t.pair_kind, t.pair_agent, t.pair_radius, t.fixtures, t.fixture_radius)
         self._h_radii = np.ascontiguousarray(distance.human_radii, dtype=float)
+        self._every_pair = np.ones(len(t.pair_robot), dtype=np.bool_)
         self.n = chain.nv
 
     def __call__(self, q, dq, ddq, u_nom, human_segments, human_velocity):
         dm, f, n = self.distance, self.filter, self.n
         rows, out = _single_pair_tick(*self._args, q, dq, ddq, u_nom, human_segments, human_velocity, self._h_radii,
-                                      self.row.P, self.row.credit_robot, self.row.rate_closing, self.box.jmax,
-                                      self.box.amax, self.box.C)
-        if out[0] == -1.0:   # coal answers a box pair: the pieces
+                                      self._every_pair, self.row.P, self.row.credit_robot, self.row.rate_closing,
+                                      self.box.jmax, self.box.amax, self.box.C)
+        e = 4 * n + 7
+        if out[e] == -1.0:   # coal answers a box pair: the pieces
             pair = dm.critical_pair(human_segments, human_velocity, q=q)
             bounds = self.box(q, dq, ddq)
             return pair, f(q, dq, ddq, u_nom, pair, bounds=bounds), bounds
-        e = 4 * n + 13
+        pair = dm.compiled_pair(rows, out[e:])
         S, phi, d_dot, d_ddot = out[n:n + 4].tolist()
-        k, keeps, clipped, rel_v, rel_a = out[e:e + 5].tolist()
-        k = int(k)
-        dm.take_compiled(rows, k)
-        link, agent, joint, radius = self.pair_fixed[k]
-        d = rows[k, 0].item()
-        pair = CriticalPair(d, link, agent, joint, rows[k, 8:11], out[e + 14:e + 17], rows[k, 4:7], out[e + 5:e + 8],
-                            radius, out[e + 8:e + 11], out[e + 11:e + 14])
-        lo, hi = out[n + 13:2 * n + 13], out[2 * n + 13:3 * n + 13]
-        if keeps:    # the nominal clipped to U keeps the constraint
-            return pair, FilterOutput(out[3 * n + 13:4 * n + 13], clipped == 1.0, False, d, d_dot, d_ddot, phi, rel_v,
+        flags, rel_v, rel_a = out[4 * n + 4:e].tolist()
+        lo, hi = out[n + 4:2 * n + 4], out[2 * n + 4:3 * n + 4]
+        d = pair.distance
+        if flags % 2.0 == 1.0:    # the nominal clipped to U keeps the constraint
+            return pair, FilterOutput(out[3 * n + 4:4 * n + 4], flags == 3.0, False, d, d_dot, d_ddot, phi, rel_v,
                                       rel_a), (lo, hi)
         u, infeasible = f.qp.solve(u_nom, out[:n], S, lo, hi)
         return pair, FilterOutput(u, True, infeasible, d, d_dot, d_ddot, phi, rel_v, rel_a), (lo, hi)

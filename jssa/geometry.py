@@ -233,8 +233,13 @@ class DistanceModel:
             agent = [human_index(a, per) if a < OBSTACLE_ID_OFFSET else a - OBSTACLE_ID_OFFSET for _, a, _ in self.pair_info]
             ends = [np.array([ob.center - 0.5 * ob.size, ob.center + 0.5 * ob.size], dtype=float) if ob.kind == "box"
                     else np.array([ob.a, ob.b], dtype=float) for ob in self.obstacles]
-            self._pair_table = PairTable(chain, self.movable, self.pair_robot, kind, agent, np.reshape(ends, (-1, 2, 3)),
+            self._pair_table = PairTable(chain, self.movable, self.pair_robot, kind, agent,
+                                         [r for _, _, r in self.pair_info], np.reshape(ends, (-1, 2, 3)),
                                          [ob.radius if ob.kind == "capsule" else 0.0 for ob in self.obstacles])
+            self._every_pair = np.ones(len(self.pair_info), dtype=np.bool_)
+            # per pair, what its CriticalPair says of it: robot link id, agent id, joint, radius sum
+            self._pair_fixed = [(robot.capsules[ri].id, a, int(robot.capsule_joint[ri]), robot.capsules[ri].radius + r)
+                                for ri, a, r in self.pair_info]
             self._box_k = np.flatnonzero(np.array(kind) == BOX)   # coal answers those of an axis inside or parallel
             self._coal_answers = COAL_ANSWERS
 
@@ -296,22 +301,34 @@ class DistanceModel:
         return self._pair(k, human_segments, human_velocity)
 
     def _critical_pair_compiled(self, q, human_segments, human_velocity, among) -> CriticalPair:
-        rows = self._pair_table(q, human_segments, self.human_radii)     # [d, M, H, t, E] per pair
+        rows, closest = self._pair_table.critical(q, human_segments, human_velocity, self.human_radii,
+                                                  self._every_pair if among is None else among)
+        if closest[0] >= 0.0:
+            return self.compiled_pair(rows, closest)
+        # a robot axis inside a box (the signed distance) or parallel to its face (which point)
+        self.robot.forward(q)
+        pin.updateGeometryPlacements(self.robot.model, self.robot.data, self.geom_model, self.geom_data)
+        for k in self._box_k[rows[self._box_k, 7] == self._coal_answers].tolist():
+            res = pin.computeDistance(self.geom_model, self.geom_data, k)
+            n = res.normal
+            rows[k, 0] = res.min_distance
+            rows[k, 1:4] = res.getNearestPoint1() - self.robot.capsules[self.pair_robot[k]].radius * n
+            rows[k, 4:7] = res.getNearestPoint2()
+            rows[k, 8:11] = self.robot.data.oMi[self.robot.capsule_joint[self.pair_robot[k]]].actInv(rows[k, 1:4])
         dist = rows[:, 0]
-        if self._box_k.size and (rows[self._box_k, 7] == self._coal_answers).any():
-            # a robot axis inside a box (the signed distance) or parallel to its face (which point)
-            self.robot.forward(q)
-            pin.updateGeometryPlacements(self.robot.model, self.robot.data, self.geom_model, self.geom_data)
-            for k in self._box_k[rows[self._box_k, 7] == self._coal_answers].tolist():
-                res = pin.computeDistance(self.geom_model, self.geom_data, k)
-                n = res.normal
-                rows[k, 0] = res.min_distance
-                rows[k, 1:4] = res.getNearestPoint1() - self.robot.capsules[self.pair_robot[k]].radius * n
-                rows[k, 4:7] = res.getNearestPoint2()
-                rows[k, 8:11] = self.robot.data.oMi[self.robot.capsule_joint[self.pair_robot[k]]].actInv(rows[k, 1:4])
         k = int(np.argmin(dist if among is None else np.where(among, dist, np.inf)))
         self.take_compiled(rows, k)
         return self._pair(k, human_segments, human_velocity)
+
+    def compiled_pair(self, rows: np.ndarray, closest: np.ndarray) -> CriticalPair:
+        """The critical pair of a compiled kernel's tick (`jssa.compiled.PairTable.critical`): its
+        rows of every pair, and `closest`, [k, v_H, robot surface, agent surface] of the closest
+        pair k (which `take_compiled` then records)."""
+        k = int(closest[0])
+        self.take_compiled(rows, k)
+        link, agent, joint, radius = self._pair_fixed[k]
+        return CriticalPair(rows[k, 0].item(), link, agent, joint, rows[k, 8:11], rows[k, 1:4], rows[k, 4:7],
+                            closest[1:4], radius, closest[4:7], closest[7:10])
 
     def take_compiled(self, rows: np.ndarray, k: int) -> None:
         """The pairs of this tick as a compiled kernel found them (`jssa.compiled.PairTable`'s rows,

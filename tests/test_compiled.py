@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from jssa import compiled
+from jssa.baselines import CBFFilter
 from jssa.campaign import CampaignConfig, episode
 from jssa.controller import Controller, ControllerConfig
 from jssa.geometry import DistanceModel, Obstacle
@@ -66,10 +67,12 @@ def test_the_compiled_jerk_box_is_the_reference_s_bit_for_bit(robot, rng):
             assert np.all(lo <= hi)
 
 
-@pytest.mark.parametrize("credit, rate", [("all", "fixed"), ("robot", "closing")])
-def test_the_critical_point_s_compiled_row_is_the_paper_filter_s(robot, shape, chain, rng, credit, rate):
+@pytest.mark.parametrize("credit, rate, kind", [("all", "fixed", JSSAFilter), ("robot", "closing", JSSAFilter),
+                                               ("all", "fixed", CBFFilter)])
+def test_the_critical_point_s_compiled_row_is_the_paper_filter_s(robot, shape, chain, rng, credit, rate, kind):
+    """The row of the paper's switching bound (both credit rules) and of the CBF's barrier bound."""
     params = IndexParams(credit=credit, rate=rate)
-    ref, fast = JSSAFilter(robot, params, 0.008), JSSAFilter(robot, params, 0.008)
+    ref, fast = kind(robot, params, 0.008), kind(robot, params, 0.008)
     fast.use_compiled(chain)
     dist = DistanceModel(robot, shape.radii, [TABLE])
     positive = 0
@@ -179,12 +182,13 @@ def test_the_compiled_box_distance_is_the_exact_minimum_along_the_axis(rng):
     assert g == 0.0
 
 
-def test_the_paper_s_single_pair_tick_in_one_kernel_is_its_pieces(robot, shape, chain, rng):
+@pytest.mark.parametrize("kind", [JSSAFilter, CBFFilter])
+def test_the_single_pair_tick_in_one_kernel_is_its_pieces(robot, shape, chain, rng, kind):
     """`SinglePairTick` (pairs, critical pair, row, U and the clipped nominal in one call) against
     the compiled pieces it replaces, on random states with the table: the same pair, command,
     index and U; the QP ticks and the ticks where coal answers a box pair included."""
     dm = DistanceModel(robot, shape.radii, [TABLE], chain=chain)
-    f = JSSAFilter(robot, IndexParams(), 0.008)
+    f = kind(robot, IndexParams(), 0.008)
     f.use_compiled(chain)
     tick = f.single_pair_tick(dm)
     assert tick is not None
@@ -216,8 +220,9 @@ def test_the_paper_s_single_pair_tick_in_one_kernel_is_its_pieces(robot, shape, 
     assert solved >= 5 and coal >= 8
 
 
-def test_only_the_paper_s_own_single_pair_filter_runs_in_one_kernel(robot):
-    """The guard, every pair, cbf (its own bound), ssa, ssm and the reference run the pieces."""
+def test_only_the_single_pair_filters_of_the_paper_s_row_run_in_one_kernel(robot):
+    """The paper's jssa and cbf (the same row, its own bound) on their critical pair do; the guard,
+    every pair, ssa, ssm and the reference run the pieces."""
     one = {}
     for algo, paper, constraints, backend in [("jssa", True, "single", "compiled"), ("jssa", True, "all", "compiled"),
                                               ("jssa", False, "single", "compiled"), ("cbf", False, "single", "compiled"),
@@ -226,7 +231,8 @@ def test_only_the_paper_s_own_single_pair_filter_runs_in_one_kernel(robot):
         ctrl = Controller(robot, "home", ControllerConfig(algorithm=algo, paper=paper, constraints=constraints,
                                                           backend=backend), [TABLE])
         one[(algo, paper, constraints, backend)] = ctrl._single_pair_tick is not None
-    assert [k for k, v in one.items() if v] == [("jssa", True, "single", "compiled")]
+    assert [k for k, v in one.items() if v] == [("jssa", True, "single", "compiled"),
+                                                ("cbf", False, "single", "compiled")]
 
 
 def test_the_guard_s_rows_and_command_match_the_reference(robot, shape, chain, rng):
