@@ -1317,6 +1317,182 @@ def _guard_rows(parent, Rp, pp, axis, v_index, support, cap_joint, cap_ends, cap
     return rows, telemetry
 
 
+@njit(cache=True, nogil=True)
+def _fixture_row(parent, Rp, pp, axis, v_index, support, k, E, q, dq, ddq, H, radius, F, tau, rho_min, L_out):
+    """`jssa.guard.GuardFilter.fixture_row` of the point E of body k against the fixture's point H
+    (at rest): psi = d_f - d - l1 d-dot - l2 d-ddot kept <= its decay bound (`jssa.guard.linear_row`
+    with weights (1, l1, l2), F = [d_f, l1, l2]); fills L_out, returns S."""
+    d_f, l1, l2 = F[0], F[1], F[2]
+    n = dq.shape[0]
+    K = _point_kinematics(parent, Rp, pp, axis, v_index, support, k, E, q, dq, ddq)
+    _, d, d_dot, d_ddot = _derivatives(K[0] - H[0], K[1] - H[1], K[2] - H[2], K[3], K[4], K[5], K[6], K[7], K[8],
+                                       radius, rho_min)
+    psi = d_f - d - l1 * d_dot - l2 * d_ddot
+    bound = 0.0 if psi <= 0.0 else psi * max(0.0, 1.0 - tau / l1)
+    t2, t3 = 0.5 * tau * tau, tau * tau * tau / 6.0
+    Delta = np.empty(9)
+    for x in range(3):   # (11), the fixture at rest: A^C M_k + B^C drift - H
+        dp, dv, aM, dr = K[x] - H[x], K[3 + x], K[6 + x], K[9 + x]
+        Delta[x] = dp + tau * dv + t2 * aM + t3 * dr
+        Delta[3 + x] = dv + tau * aM + t2 * dr
+        Delta[6 + x] = aM + tau * dr
+    rho, dD, dD_dot, dD_ddot = _derivatives(Delta[0], Delta[1], Delta[2], Delta[3], Delta[4], Delta[5], Delta[6],
+                                            Delta[7], Delta[8], radius, rho_min)
+    g = np.empty(9)   # weights' G (`jssa.guard.derivative_gradients`)
+    for x in range(3):
+        nx = Delta[x] / rho
+        tangential = (Delta[3 + x] - dD_dot * nx) / rho
+        g[x] = nx + l1 * tangential + l2 * (Delta[6 + x] - 2.0 * dD_dot * tangential - dD_ddot * nx) / rho
+        g[3 + x] = l1 * nx + l2 * 2.0 * tangential
+        g[6 + x] = l2 * nx
+    for c in range(n):   # L = (weights' G) B^C J
+        acc = 0.0
+        for x in range(3):
+            Jx = K[12 + x * n + c]
+            acc += (g[x] * t3 + g[3 + x] * t2 + g[6 + x] * tau) * Jx
+        L_out[c] = acc
+    return d_f - (dD + l1 * dD_dot + l2 * dD_ddot) - bound
+
+
+@njit(cache=True, nogil=True)
+def _guard_tick(parent, Rp, pp, axis, v_index, support, cap_joint, cap_ends, cap_radius, cap_movable, pair_robot,
+                pair_kind, pair_agent, pair_radius, fixtures, fixture_radius, q, dq, ddq, u_nom, segs, vels, h_radii,
+                among, fixture_pair, reach, P, F, credit_robot, rate_closing, hand_row, jmax, amax, C):
+    """`jssa.guard.GuardFilter` on a tick in one kernel: every pair, the critical one (the closest
+    of `among`), U and the clipped nominal, the capsules a person may need a row with
+    (`reach_limit`), the fixture pairs that need a row (`fixture_pairs`), the person and hand rows
+    (`_guard_rows`) and the fixture rows (`_fixture_row`), and whether u0 keeps them all. Returns
+    (pairs, rows, out): the pair table's rows; [L | S | the pair's distance] (fixtures + 100 m);
+    out as laid out by `GuardTick` (out[3 n + 9] = -1: a box pair that coal answers)."""
+    d_min, l1, l2, activation, tau, rho_min = P[0], P[1], P[2], P[5], P[8], P[9]
+    n, nc = dq.shape[0], cap_joint.shape[0]
+    pairs = _pair_distances(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, cap_radius, cap_movable, q,
+                            pair_robot, pair_kind, pair_agent, segs, h_radii, fixtures, fixture_radius)
+    out = np.empty(3 * n + 19)   # lo | hi | u0 | flags, rows | telemetry (6) | closest (10)
+    e = 3 * n + 9
+    k = _closest(pairs, among, pair_robot, pair_kind, pair_agent, pair_radius, cap_radius, vels, out[e:])
+    if k < 0:
+        return pairs, np.empty((0, n + 2)), out
+    lo, hi, u0 = out[:n], out[n:2 * n], out[2 * n:3 * n]
+    _admissible_jerk(q, dq, ddq, jmax, amax, tau, C, lo, hi)
+    for i in range(n):
+        u0[i] = min(max(u_nom[i], lo[i]), hi[i])
+    # the arm's motion bounds (`motion_bounds`) and the reach of a row (`reach_limit`)
+    w, rv, ra, reach_jerk = 0.0, 0.0, 0.0, 0.0
+    for i in range(n):
+        w += abs(dq[i])
+        rv += reach[i] * abs(dq[i])
+        ra += reach[i] * abs(ddq[i])
+        reach_jerk += reach[i] * jmax[i]
+    V, A, J = rv, ra + 2.0 * rv * w, reach_jerk + 6.0 * ra * w + 4.0 * rv * w * w
+    v2 = 0.0
+    for h in range(vels.shape[0]):
+        for end in range(2):
+            v2 = max(v2, vels[h, end, 0] ** 2 + vels[h, end, 1] ** 2 + vels[h, end, 2] ** 2)
+    Vh = V + math.sqrt(v2)
+    Cr = d_min * d_min + l1 * Vh + l2 * A + tau * (6.0 * Vh + l1 * A + l2 * J)
+    limit = max(activation, tau * Vh + math.sqrt(tau * tau * Vh * Vh + Cr))
+    closest_person = np.full(nc, np.inf)
+    for i in range(pairs.shape[0]):
+        if pair_kind[i] == PERSON:
+            closest_person[pair_robot[i]] = min(closest_person[pair_robot[i]], pairs[i, 0])
+    near = np.empty(nc, dtype=np.int64)
+    m = 0
+    for c in range(nc):
+        if cap_movable[c] and closest_person[c] <= limit:
+            near[m] = c
+            m += 1
+    fixed = np.empty(pairs.shape[0], dtype=np.int64)
+    f = 0
+    for i in range(pairs.shape[0]):
+        d = pairs[i, 0]
+        if fixture_pair[i] and (d < F[3] or F[0] - d + F[1] * V + F[2] * A >= 0.0):
+            fixed[f] = i
+            f += 1
+    telemetry = out[3 * n + 3:e]
+    telemetry[:] = 0.0
+    if m == 0 and f == 0:
+        out[3 * n], out[3 * n + 1], out[3 * n + 2] = 0.0, 0.0, 0.0    # no row: u0
+        return pairs, np.empty((0, n + 2)), out
+    person_rows = np.empty((0, n + 2))
+    if m > 0:
+        crit = np.array([pair_robot[k], pair_agent[k]])
+        person_rows, tel = _guard_rows(parent, Rp, pp, axis, v_index, support, cap_joint, cap_ends, cap_radius,
+                                       near[:m], q, dq, ddq, segs, vels, h_radii, P, credit_robot, rate_closing,
+                                       hand_row, jmax, crit)
+        telemetry[:] = tel
+    r = person_rows.shape[0]
+    rows = np.empty((r + f, n + 2))
+    rows[:r] = person_rows
+    for j in range(f):
+        i = fixed[j]
+        c = pair_robot[i]
+        rows[r + j, n] = _fixture_row(parent, Rp, pp, axis, v_index, support, cap_joint[c], pairs[i, 8:11], q, dq, ddq,
+                                      pairs[i, 4:7], cap_radius[c] + pair_radius[i], F, tau, rho_min, rows[r + j, :n])
+        rows[r + j, n + 1] = pairs[i, 0] + 100.0     # the people give way last
+    keeps = True
+    for j in range(r + f):
+        Lu0 = 0.0
+        for i in range(n):
+            Lu0 += rows[j, i] * u0[i]
+        keeps = keeps and Lu0 >= rows[j, n]
+    out[3 * n], out[3 * n + 1], out[3 * n + 2] = 1.0, 1.0 if keeps else 0.0, float(m)
+    return pairs, rows, out
+
+
+class GuardTick:
+    """The default guard's filter on a tick in one kernel (`_guard_tick`) where the reference takes
+    `DistanceModel.critical_pair` (the closest movable person pair), U and `GuardFilter.__call__`:
+    `tick(q, dq, ddq, u_nom, human_segments, human_velocity) -> (pair, FilterOutput, U)`, the same
+    figures as the compiled pieces (the QP (14) over the rows, on the ticks that need it, is the
+    filter's piqp; `last_rows`: the last tick's [L | S | distance], `GuardFilter.constraint_rows`).
+    A tick on which coal must answer a box pair runs those pieces instead."""
+
+    def __init__(self, chain: SerialChain, distance, guard_filter):
+        self.distance, self.filter = distance, guard_filter
+        self.last_rows = np.empty((0, chain.nv + 2))
+        t = distance._pair_table
+        self._args = (chain.parent, chain.R_placement, chain.p_placement, chain.axis, chain.v_index, chain.support,
+                      chain.capsule_joint, chain.capsule_ends, chain.capsule_radius, t.movable, t.pair_robot,
+                      t.pair_kind, t.pair_agent, t.pair_radius, t.fixtures, t.fixture_radius)
+        self._h_radii = np.ascontiguousarray(distance.human_radii, dtype=float)
+        self._among = np.ascontiguousarray(distance.person_pair & distance.movable_pair)
+        self._fixture_pair = np.ascontiguousarray(~distance.person_pair & distance.movable_pair)
+        robot, p, g, tau = guard_filter.robot, guard_filter.params, guard_filter.guard, guard_filter.tau
+        self._reach = np.ascontiguousarray(robot.reach, dtype=float)
+        self._P = np.array([p.d_min, p.lambda1, p.lambda2, p.eta, p.kappa, g.activation, g.hand_speed, g.hand_lambda,
+                            tau, RHO_MIN])
+        self._F = np.array([g.fixture_d_min, g.fixture_lambda1, g.fixture_lambda2, g.fixture_activation])
+        self._rules = (p.credit == "robot", p.rate == "closing")
+        self.box = guard_filter.jerk_box
+        self.n = chain.nv
+
+    def __call__(self, q, dq, ddq, u_nom, human_segments, human_velocity):
+        dm, f, n, box = self.distance, self.filter, self.n, self.box
+        pairs, rows, out = _guard_tick(*self._args, q, dq, ddq, u_nom, human_segments, human_velocity, self._h_radii,
+                                       self._among, self._fixture_pair, self._reach, self._P, self._F, *self._rules,
+                                       f.receiving_index, box.jmax, box.amax, box.C)
+        e = 3 * n + 9
+        if out[e] == -1.0:   # coal answers a box pair: the pieces
+            pair = dm.critical_pair(human_segments, human_velocity, self._among, q=q)
+            bounds = box(q, dq, ddq)
+            return pair, f(q, dq, ddq, u_nom, pair, dm, human_segments, human_velocity, bounds), bounds
+        pair = dm.compiled_pair(pairs, out[e:])
+        bounds = (out[:n], out[n:2 * n])
+        any_rows, keeps, _ = out[3 * n:3 * n + 3].tolist()
+        self.last_rows = rows
+        f.rows = len(rows)
+        if not any_rows:
+            return pair, FilterOutput(out[2 * n:3 * n], False, False, pair.distance, 0.0, 0.0, -math.inf, 0.0, 0.0), bounds
+        found, d_dot, d_ddot, phi, rel_v, rel_a = out[3 * n + 3:e].tolist()
+        phi = phi if found else -math.inf
+        if keeps:
+            return pair, FilterOutput(out[2 * n:3 * n], False, False, pair.distance, d_dot, d_ddot, phi, rel_v,
+                                      rel_a), bounds
+        u, infeasible = f.multi_qp.solve(u_nom, rows[:, :n], rows[:, n], rows[:, n + 1], *bounds)
+        return pair, FilterOutput(u, True, infeasible, pair.distance, d_dot, d_ddot, phi, rel_v, rel_a), bounds
+
+
 def guard_rows(chain: SerialChain, caps, q, dq, ddq, human_segments, human_velocity, human_radii, p, g, hand_row: int,
                jmax: np.ndarray, tau: float, telemetry_pair: tuple[int, int] = (-1, -1)):
     """The person rows of `jssa.guard.GuardFilter.__call__` in one kernel: every pair of the robot

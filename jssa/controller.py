@@ -171,9 +171,10 @@ class Controller:
 
     def _use_filter(self, safety_filter, shield) -> None:
         """The filter and shield the ticks run, and the filter's whole step in one compiled call
-        when it has one (the paper's single pair: `SafetyFilter.single_pair_tick`)."""
+        when it has one (`SafetyFilter.compiled_tick`: the guard's, and the single pair's of the
+        paper's jssa and of cbf)."""
         self.filter, self.shield = safety_filter, shield
-        self._single_pair_tick = safety_filter.single_pair_tick(self.distance) if shield is None else None
+        self._compiled_tick = safety_filter.compiled_tick(self.distance)
 
     @property
     def guarded(self) -> bool:
@@ -369,8 +370,8 @@ class Controller:
         # safety: the critical pair at x_k, then the filter
         t1 = time.perf_counter()
         self._x_k = (self.q, self.dq, self.ddq)
-        if self._single_pair_tick is not None:  # the paper's single pair, compiled: one call
-            pair, out, bounds = self._single_pair_tick(self.q, self.dq, self.ddq, u_nom, segments, vel)
+        if self._compiled_tick is not None:  # the filter's step compiled: one call
+            pair, out, bounds = self._compiled_tick(self.q, self.dq, self.ddq, u_nom, segments, vel)
         else:
             if self.chain is None or self.filter.reads_placements:  # (the compiled pairs need no pinocchio kinematics)
                 self.robot.prepare(self.q, self.dq, self.ddq)  # placements and derivatives, once per tick

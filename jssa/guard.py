@@ -167,6 +167,15 @@ class GuardFilter(JSSAFilter):
         caps the speed toward it."""
         self.receiving_hand = receiving_hand_id() if name == "handover" else None
 
+    @property
+    def receiving_index(self) -> int:
+        """The receiving hand's capsule row among the people's (-1: no handover)."""
+        return -1 if self.receiving_hand is None else human_index(self.receiving_hand)
+
+    def compiled_tick(self, distance: DistanceModel):
+        """On a compiled DistanceModel: the guard's whole filter in one kernel (`jssa.compiled.GuardTick`)."""
+        return None if self.chain is None or distance.chain is None else compiled.GuardTick(self.chain, distance, self)
+
     def fixture_pairs(self, distance: DistanceModel, human_segments: np.ndarray, human_velocity: np.ndarray,
                       dq: np.ndarray, ddq: np.ndarray) -> list[CriticalPair]:
         """The fixture pairs of movable robot capsules that need a row, from the distances of the
@@ -232,23 +241,40 @@ class GuardFilter(JSSAFilter):
 
     def __call__(self, q, dq, ddq, u_nom, pair: CriticalPair, distance: DistanceModel, human_segments: np.ndarray,
                  human_velocity: np.ndarray, bounds: tuple[np.ndarray, np.ndarray]) -> FilterOutput:
-        """One QP over the rows of every person pair that is near or may reach phi >= 0 this
-        tick, the receiving hand's speed caps and the fixture rows (`fixture_pairs`), from the
-        last `critical_pair` call of `distance`. `pair`: the closest movable person pair
-        (telemetry: its d, d-dot, d-ddot, phi). `active` when the rows changed the command (a
-        clip to U alone is not a safety action). `bounds`: U, (lo, hi) of `admissible_jerk` at
-        this state (rad/s^3)."""
+        """One QP over the rows of `constraint_rows`. `pair`: the closest movable person pair
+        (telemetry: its d, d-dot, d-ddot, phi). `active` when the rows changed the command (a clip
+        to U alone is not a safety action). `bounds`: U, (lo, hi) of `admissible_jerk` at this
+        state (rad/s^3)."""
+        lo, hi = bounds
+        u0 = np.minimum(np.maximum(u_nom, lo), hi)
+        rows = self.constraint_rows(q, dq, ddq, pair, distance, human_segments, human_velocity)
+        if rows is None:
+            self.rows = 0
+            return FilterOutput(u0, False, False, pair.distance, 0.0, 0.0, -math.inf, 0.0, 0.0)
+        L, S, ds, out, speeds = rows
+        self.rows = len(S)
+        if not len(S) or np.all(L @ u0 >= S):
+            return FilterOutput(u0, False, False, rel_velocity=speeds[0], rel_acceleration=speeds[1], **out)
+        u, infeasible = self.multi_qp.solve(u_nom, L, S, ds, lo, hi)
+        return FilterOutput(u, True, infeasible, rel_velocity=speeds[0], rel_acceleration=speeds[1], **out)
+
+    def constraint_rows(self, q, dq, ddq, pair: CriticalPair, distance: DistanceModel, human_segments: np.ndarray,
+                        human_velocity: np.ndarray):
+        """The rows of every person pair that is near or may reach phi >= 0 this tick, the
+        receiving hand's speed caps and the fixture rows (`fixture_pairs`), from the last
+        `critical_pair` call of `distance`: (L, S, ds, telemetry, speeds) with L u >= S, ds the
+        rows' distances (a fixture's + 100 m: the people give way last), the critical pair's d,
+        d-dot, d-ddot and phi, and its |dv|, |da|; None when no capsule is near a person and no
+        fixture pair needs a row."""
         fixtures = self.fixture_pairs(distance, human_segments, human_velocity, dq, ddq)
         capsule_distances, movable, human_radii = distance.capsule_person_distances(), distance.movable, distance.human_radii
         p, g, tau = self.params, self.guard, self.tau
-        lo, hi = bounds
-        u0 = np.minimum(np.maximum(u_nom, lo), hi)
         # the capsules some person may need a row with (every other one is far: `people_far`)
         limit = self.reach_limit(dq, ddq, human_velocity)
         near = [c for c, d_c in enumerate(capsule_distances.tolist()) if movable[c] and d_c <= limit]
         if not near and not fixtures:
-            return FilterOutput(u0, False, False, pair.distance, 0.0, 0.0, -math.inf, 0.0, 0.0)
-        hand_row = -1 if self.receiving_hand is None else human_index(self.receiving_hand)
+            return None
+        hand_row = self.receiving_index
         if self.chain is not None:   # the same rows and figures, compiled (jssa.compiled.guard_rows)
             critical = (self._capsule_row.get(pair.robot_link, -1),
                         human_index(pair.agent_id) if pair.agent_is_human else -1)
@@ -288,14 +314,11 @@ class GuardFilter(JSSAFilter):
         for f in fixtures:
             L, S = self.fixture_row(q, dq, ddq, f)
             Ls.append(L[None]), Ss.append([S]), ds.append([f.distance + 100.0])  # the people give way last
-        self.rows = sum(len(x) for x in Ss)
+        n = len(q)
         if not Ls:
-            return FilterOutput(u0, False, False, rel_velocity=speeds[0], rel_acceleration=speeds[1], **out)
-        L, S = np.vstack(Ls), np.concatenate([np.atleast_1d(np.asarray(x, dtype=float)) for x in Ss])
-        if np.all(L @ u0 >= S):
-            return FilterOutput(u0, False, False, rel_velocity=speeds[0], rel_acceleration=speeds[1], **out)
-        u, infeasible = self.multi_qp.solve(u_nom, L, S, np.concatenate([np.atleast_1d(x) for x in ds]), lo, hi)
-        return FilterOutput(u, True, infeasible, rel_velocity=speeds[0], rel_acceleration=speeds[1], **out)
+            return np.empty((0, n)), np.empty(0), np.empty(0), out, speeds
+        return (np.vstack(Ls), np.concatenate([np.atleast_1d(np.asarray(x, dtype=float)) for x in Ss]),
+                np.concatenate([np.atleast_1d(x) for x in ds]), out, speeds)
 
 
 def receiving_hand_id() -> int:

@@ -428,7 +428,7 @@ class SafetyFilter:
         self._point = point
         self.jerk_box = JerkBox(self.robot.limits, self.tau)
 
-    def single_pair_tick(self, distance: DistanceModel):
+    def compiled_tick(self, distance: DistanceModel):
         """The whole safety step of this filter on `distance`'s critical pair as one compiled call
         (`jssa.compiled.SinglePairTick`), or None: the controller runs the pieces."""
         return None
@@ -507,7 +507,7 @@ class JSSAFilter(SafetyFilter):
 
             self._row = CompiledRow(chain, self.params, self.tau)
 
-    def single_pair_tick(self, distance: DistanceModel):
+    def compiled_tick(self, distance: DistanceModel):
         """With the compiled row, on a compiled DistanceModel, for this class's own single-pair
         step (not a subclass's rows): the step in one kernel (`jssa.compiled.SinglePairTick`)."""
         own = type(self).apply is SafetyFilter.apply and type(self).__call__ is JSSAFilter.__call__

@@ -190,7 +190,7 @@ def test_the_single_pair_tick_in_one_kernel_is_its_pieces(robot, shape, chain, r
     dm = DistanceModel(robot, shape.radii, [TABLE], chain=chain)
     f = kind(robot, IndexParams(), 0.008)
     f.use_compiled(chain)
-    tick = f.single_pair_tick(dm)
+    tick = f.compiled_tick(dm)
     assert tick is not None
     solved = coal = 0
     for i in range(80):
@@ -220,18 +220,20 @@ def test_the_single_pair_tick_in_one_kernel_is_its_pieces(robot, shape, chain, r
     assert solved >= 5 and coal >= 8
 
 
-def test_only_the_single_pair_filters_of_the_paper_s_row_run_in_one_kernel(robot):
-    """The paper's jssa and cbf (the same row, its own bound) on their critical pair do; the guard,
-    every pair, ssa, ssm and the reference run the pieces."""
+def test_the_guard_and_the_single_pair_filters_of_the_paper_s_row_run_in_one_kernel(robot):
+    """The guard, and the paper's jssa and cbf (the same row, its own bound) on their critical
+    pair, do; every pair, ssa, ssm and the reference run the pieces."""
     one = {}
     for algo, paper, constraints, backend in [("jssa", True, "single", "compiled"), ("jssa", True, "all", "compiled"),
                                               ("jssa", False, "single", "compiled"), ("cbf", False, "single", "compiled"),
                                               ("ssa", False, "single", "compiled"), ("ssm", False, "single", "compiled"),
-                                              ("jssa", True, "single", "reference")]:
+                                              ("jssa", True, "single", "reference"),
+                                              ("jssa", False, "single", "reference")]:
         ctrl = Controller(robot, "home", ControllerConfig(algorithm=algo, paper=paper, constraints=constraints,
                                                           backend=backend), [TABLE])
-        one[(algo, paper, constraints, backend)] = ctrl._single_pair_tick is not None
+        one[(algo, paper, constraints, backend)] = ctrl._compiled_tick is not None
     assert [k for k, v in one.items() if v] == [("jssa", True, "single", "compiled"),
+                                                ("jssa", False, "single", "compiled"),
                                                 ("cbf", False, "single", "compiled")]
 
 
@@ -258,6 +260,54 @@ def test_the_guard_s_rows_and_command_match_the_reference(robot, shape, chain, r
         assert (b.d_dot, b.d_ddot, b.phi) == pytest.approx((a.d_dot, a.d_ddot, a.phi), abs=1e-9)
         acted += a.active
     assert acted >= 10  # the states exercise the rows, not only the skip
+
+
+@pytest.mark.parametrize("people", [1, 2])
+def test_the_guard_s_tick_in_one_kernel_is_its_pieces(robot, shape, chain, rng, people):
+    """`GuardTick` (pairs, critical pair, U, the reach of a row, the fixture pairs, the person,
+    hand and fixture rows and the check of u0 in one call) against the compiled pieces it replaces,
+    on random states with the table, the receiving hand on every other state: the same pair,
+    command, telemetry, row count and U."""
+    dm = DistanceModel(robot, shape.radii, [TABLE], people=people, static_fixture_pairs=False, chain=chain)
+    among = dm.person_pair & dm.movable_pair
+    f = GuardFilter(robot, GUARD_INDEX, 0.008, GuardParams(), chain=chain)
+    f.use_compiled(chain)
+    tick = f.compiled_tick(dm)
+    acted = fixture_rows = 0
+    for i in range(80):
+        f.receiving_hand = receiving_hand_id() if i % 2 else None
+        q, dq, ddq = _state(robot, rng)
+        if i % 4 < 2:    # a slow arm and people: the reach of a row (`reach_limit`) near the activation distance
+            dq, ddq = 0.02 * dq, 0.02 * ddq
+        near = [HumanPose(rng.uniform(0.25, 0.8), rng.uniform(-0.5, 0.5), rng.uniform(-np.pi, np.pi))
+                for _ in range(people)]      # (closer than _person: capsules between activation / 2 and it)
+        seg = np.concatenate([human_capsules(p, shape) for p in near])
+        vel = rng.normal(scale=0.5 if i % 4 >= 2 else 0.01, size=seg.shape)
+        u_nom = rng.uniform(-1, 1, 6) * robot.limits.jerk
+        pair, out, (lo, hi) = tick(q, dq, ddq, u_nom, seg, vel)
+        rows = f.rows
+        ref_pair = dm.critical_pair(seg, vel, among, q=q)
+        bounds = f.jerk_box(q, dq, ddq)
+        ref = f(q, dq, ddq, u_nom, ref_pair, dm, seg, vel, bounds)
+        ref_rows = f.constraint_rows(q, dq, ddq, ref_pair, dm, seg, vel)
+        if ref_rows is None:
+            assert len(tick.last_rows) == 0
+        else:   # every row, the fixtures' and the hand's included, in the same order
+            L, S, ds, _, _ = ref_rows
+            np.testing.assert_allclose(tick.last_rows[:, :6], L, rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(tick.last_rows[:, 6], S, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(tick.last_rows[:, 7], ds, atol=1e-9)
+        assert (pair.robot_link, pair.agent_id) == (ref_pair.robot_link, ref_pair.agent_id)
+        np.testing.assert_allclose(pair.agent_velocity, ref_pair.agent_velocity, atol=1e-12)
+        assert (out.active, out.infeasible, rows) == (ref.active, ref.infeasible, f.rows)
+        np.testing.assert_allclose(out.u, ref.u, atol=1e-9)
+        for name in ("d", "d_dot", "d_ddot", "phi", "rel_velocity", "rel_acceleration"):
+            assert getattr(out, name) == pytest.approx(getattr(ref, name), abs=1e-9), name
+        np.testing.assert_array_equal(lo, bounds[0])
+        np.testing.assert_array_equal(hi, bounds[1])
+        acted += ref.active
+        fixture_rows += len(f.fixture_pairs(dm, seg, vel, dq, ddq))
+    assert acted >= 10 and fixture_rows >= 10   # the rows act, the table's among them
 
 
 def test_the_shield_s_brake_clearance_matches_the_reference(robot, shape, chain, rng):
