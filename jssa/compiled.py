@@ -1514,8 +1514,9 @@ def guard_rows(chain: SerialChain, caps, q, dq, ddq, human_segments, human_veloc
 def warm_up() -> float:
     """Compile the kernels, or load them from the disk cache: the planner's (`jssa.compiled_plan`),
     then a few guarded ticks of the FANUC with a person near (the receiving hand and a table
-    included) and two of the paper's filter. Returns the seconds it took: tens of seconds the first time after an install,
-    under a second after."""
+    included) and two of the paper's filter, and the pieces of both filters' one-kernel ticks
+    (which a tick runs when coal answers a box pair). Returns the seconds it took: tens of seconds
+    the first time after an install, under a second after."""
     import time
 
     from . import compiled_plan
@@ -1541,6 +1542,9 @@ def warm_up() -> float:
     segs, vel = tick.human_segments, np.zeros_like(tick.human_segments)
     pair = paper.distance.critical_pair(segs, vel, q=paper.q)
     paper.filter(paper.q, paper.dq, paper.ddq, tick.u, pair, bounds=paper.filter.jerk_box(paper.q, paper.dq, paper.ddq))
+    guard = ctrl.filter    # (the guard's pieces too)
+    pair = ctrl.distance.critical_pair(segs, vel, ctrl.distance.person_pair & ctrl.distance.movable_pair, q=ctrl.q)
+    guard(ctrl.q, ctrl.dq, ctrl.ddq, tick.u, pair, ctrl.distance, segs, vel, guard.jerk_box(ctrl.q, ctrl.dq, ctrl.ddq))
     # the shield's brake path (its kernel runs only once a brake can come near a person: d_person
     # 0 makes it run here) and its clearance of a path, which the ticks above need not reach
     shield = ctrl.shield
