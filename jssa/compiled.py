@@ -1,8 +1,10 @@
 """The safety path compiled with numba: the same formulas as the Python reference
 (`jssa.guard.person_pairs`, `jssa.guard.jssa_rows`, `jssa.shield.BrakingShield`; for every other
 filter the critical point's kinematics and row, `jssa.safety.JSSAFilter.constraint_row`; the jerk
-box U, `jssa.safety.admissible_jerk`; the robot x person distances), in kernels that loop over
-scalars instead of dispatching numpy on 3-vectors.
+box U, `jssa.safety.admissible_jerk`; every robot x agent distance, the fixtures' included), in
+kernels that loop over scalars instead of dispatching numpy on 3-vectors. The guard's filter and
+the single-pair filter of the paper's row (jssa, cbf) run a whole tick in one kernel call
+(`GuardTick`, `SinglePairTick`): the Python between the pieces cost more than the pieces.
 
 Kinematics of a serial chain of revolute joints, in the world frame. Joint j hangs from its
 parent p at the placement (R_pj, p_pj) and turns by q_j about its unit axis e_j:
@@ -1234,6 +1236,125 @@ class SinglePairTick:
                                       rel_a), (lo, hi)
         u, infeasible = f.qp.solve(u_nom, out[:n], S, lo, hi)
         return pair, FilterOutput(u, True, infeasible, d, d_dot, d_ddot, phi, rel_v, rel_a), (lo, hi)
+
+
+# ---- the paper's jssa on every pair in one kernel (jssa.multi.MultiJSSAFilter) --------------
+@njit(cache=True, nogil=True)
+def _every_pair_tick(parent, Rp, pp, axis, v_index, support, cap_joint, cap_ends, cap_radius, cap_movable,
+                     pair_robot, pair_kind, pair_agent, pair_radius, fixtures, fixture_radius, q, dq, ddq, u_nom, segs,
+                     vels, h_radii, among, P, credit_robot, rate_closing, activation, jmax, amax, C):
+    """`jssa.multi.MultiJSSAFilter` on a tick in one kernel: every pair, the critical one, the
+    candidates (closer than `activation`, or whose phi may be >= 0: `candidate_pairs` with the
+    capsules' largest end speeds and accelerations), the critical pair's row and the candidates'
+    (`_critical_row`; a far one whose phi < 0 is left out), U and whether the clipped nominal
+    keeps every row. Returns (pairs, rows, out): rows [L | S | the pair's distance], critical first;
+    out as laid out by `EveryPairTick` (out[3 n + 8] = -1: a box pair that coal answers)."""
+    d_min, l1, l2, tau = P[0], P[1], P[2], P[5]
+    n, nc = dq.shape[0], cap_joint.shape[0]
+    pairs = _pair_distances(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, cap_radius, cap_movable, q,
+                            pair_robot, pair_kind, pair_agent, segs, h_radii, fixtures, fixture_radius)
+    out = np.empty(3 * n + 18)   # lo | hi | u0 | flags | d-dot, d-ddot, phi, |dv|, |da| | closest (10)
+    e = 3 * n + 8
+    k = _closest(pairs, among, pair_robot, pair_kind, pair_agent, pair_radius, cap_radius, vels, out[e:])
+    if k < 0:
+        return pairs, np.empty((0, n + 2)), out
+    lo, hi, u0 = out[:n], out[n:2 * n], out[2 * n:3 * n]
+    _admissible_jerk(q, dq, ddq, jmax, amax, tau, C, lo, hi)
+    clipped = 0.0
+    for i in range(n):
+        u0[i] = min(max(u_nom[i], lo[i]), hi[i])
+        clipped = 1.0 if u0[i] != u_nom[i] else clipped
+    # per capsule the largest speed and acceleration of its axis ends (`RobotModel.capsule_motion_bounds`)
+    K = _capsule_end_kinematics(parent, Rp, pp, axis, v_index, support, cap_joint, cap_ends, np.arange(nc), q, dq,
+                                ddq)
+    v_robot, a_robot = np.zeros(nc), np.zeros(nc)
+    for c in range(nc):
+        for end in range(2):
+            v_robot[c] = max(v_robot[c], math.sqrt(K[c, end, 3] ** 2 + K[c, end, 4] ** 2 + K[c, end, 5] ** 2))
+            a_robot[c] = max(a_robot[c], math.sqrt(K[c, end, 6] ** 2 + K[c, end, 7] ** 2 + K[c, end, 8] ** 2))
+    v_human = np.zeros(vels.shape[0])
+    for h in range(vels.shape[0]):
+        for end in range(2):
+            v_human[h] = max(v_human[h], math.sqrt(vels[h, end, 0] ** 2 + vels[h, end, 1] ** 2 + vels[h, end, 2] ** 2))
+    rows = np.empty((pairs.shape[0], n + 2))
+    m = 0
+    v_H = np.zeros(3)
+    for j in range(-1, pairs.shape[0]):   # the critical pair's row first, then the candidates'
+        i = k if j < 0 else j
+        if j == k:
+            continue
+        d = pairs[i, 0]
+        c = pair_robot[i]
+        if j >= 0:   # a candidate (`candidate_pairs`)
+            v_h = v_human[pair_agent[i]] if pair_kind[i] == PERSON else 0.0
+            if not (d < activation or d_min * d_min - d * d + l1 * (v_robot[c] + v_h) + l2 * a_robot[c] >= 0.0):
+                continue
+        v_H[:] = 0.0
+        if pair_kind[i] == PERSON:
+            h, t = pair_agent[i], pairs[i, 7]
+            for x in range(3):
+                v_H[x] = vels[h, 0, x] + t * (vels[h, 1, x] - vels[h, 0, x])
+        row = _critical_row(parent, Rp, pp, axis, v_index, support, cap_joint[c], pairs[i, 8:11], q, dq, ddq,
+                            pairs[i, 4:7], v_H, cap_radius[c] + pair_radius[i], P, credit_robot, rate_closing)
+        if j < 0:    # the critical pair's figures are the telemetry
+            out[3 * n + 1], out[3 * n + 2], out[3 * n + 3] = row[n + 2], row[n + 3], row[n + 1]
+            out[3 * n + 4] = math.sqrt(row[n + 7] ** 2 + row[n + 8] ** 2 + row[n + 9] ** 2)
+            out[3 * n + 5] = math.sqrt(row[n + 10] ** 2 + row[n + 11] ** 2 + row[n + 12] ** 2)
+        elif d >= activation and row[n + 1] < 0.0:   # a far candidate whose phi < 0 gets no row
+            continue
+        rows[m, :n + 1], rows[m, n + 1] = row[:n + 1], d
+        m += 1
+    keeps = True
+    for j in range(m):
+        Lu0 = 0.0
+        for i in range(n):
+            Lu0 += rows[j, i] * u0[i]
+        keeps = keeps and Lu0 >= rows[j, n]
+    out[3 * n] = (1.0 if keeps else 0.0) + 2.0 * clipped
+    return pairs, rows[:m], out
+
+
+class EveryPairTick:
+    """The paper's jssa with a row per nearby pair (`--constraints all`) on a tick in one kernel
+    (`_every_pair_tick`) where the reference takes `DistanceModel.critical_pair`, U,
+    `MultiJSSAFilter.candidate_pairs` and `MultiJSSAFilter.__call__`: `tick(q, dq, ddq, u_nom,
+    human_segments, human_velocity) -> (pair, FilterOutput, U)`, the same figures as those pieces
+    with the filter's activation distance (the controller's, which it passes them; the QP (14)
+    over the rows, on the ticks that need it, is the filter's piqp). A tick on which coal must
+    answer a box pair runs the pieces instead."""
+
+    def __init__(self, chain: SerialChain, distance, multi_filter, row: CompiledRow, box: JerkBox):
+        self.distance, self.filter, self.row, self.box = distance, multi_filter, row, box
+        t = distance._pair_table
+        self._args = (chain.parent, chain.R_placement, chain.p_placement, chain.axis, chain.v_index, chain.support,
+                      chain.capsule_joint, chain.capsule_ends, chain.capsule_radius, t.movable, t.pair_robot,
+                      t.pair_kind, t.pair_agent, t.pair_radius, t.fixtures, t.fixture_radius)
+        self._h_radii = np.ascontiguousarray(distance.human_radii, dtype=float)
+        self._every_pair = np.ones(len(t.pair_robot), dtype=np.bool_)
+        self.n = chain.nv
+
+    def __call__(self, q, dq, ddq, u_nom, human_segments, human_velocity):
+        dm, f, n, box = self.distance, self.filter, self.n, self.box
+        pairs, rows, out = _every_pair_tick(*self._args, q, dq, ddq, u_nom, human_segments, human_velocity,
+                                            self._h_radii, self._every_pair, self.row.P, self.row.credit_robot,
+                                            self.row.rate_closing, f.activation, box.jmax, box.amax, box.C)
+        e = 3 * n + 8
+        if out[e] == -1.0:   # coal answers a box pair: the pieces
+            pair = dm.critical_pair(human_segments, human_velocity, q=q)
+            bounds = box(q, dq, ddq)
+            if f.reads_placements:
+                f.robot.prepare(q, dq, ddq)
+            others = f.candidate_pairs(dm, human_segments, human_velocity, f.activation)
+            return pair, f(q, dq, ddq, u_nom, pair, others, bounds=bounds), bounds
+        pair = dm.compiled_pair(pairs, out[e:])
+        bounds = (out[:n], out[n:2 * n])
+        flags, d_dot, d_ddot, phi, rel_v, rel_a = out[3 * n:3 * n + 6].tolist()
+        f.rows = len(rows)
+        if flags % 2.0 == 1.0:    # the nominal clipped to U keeps every row
+            return pair, FilterOutput(out[2 * n:3 * n], flags == 3.0, False, pair.distance, d_dot, d_ddot, phi,
+                                      rel_v, rel_a), bounds
+        u, infeasible = f.multi_qp.solve(u_nom, rows[:, :n], rows[:, n], rows[:, n + 1], *bounds)
+        return pair, FilterOutput(u, True, infeasible, pair.distance, d_dot, d_ddot, phi, rel_v, rel_a), bounds
 
 
 # ---- the guard's rows at once (jssa.guard.GuardFilter.__call__) ---------------------------

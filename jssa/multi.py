@@ -90,6 +90,15 @@ class MultiJSSAFilter(JSSAFilter):
         self.multi_qp = MultiRowQP(robot.nq, robot.limits.jerk)
         self.rows = 0  # rows in the last QP (telemetry)
 
+    def compiled_tick(self, distance: DistanceModel):
+        """With the compiled row, on a compiled DistanceModel: the tick in one kernel
+        (`jssa.compiled.EveryPairTick`)."""
+        if self._row is None or distance.chain is None:
+            return None
+        from .compiled import EveryPairTick
+
+        return EveryPairTick(distance.chain, distance, self, self._row, self.jerk_box)
+
     def candidate_pairs(self, distance: DistanceModel, human_segments: np.ndarray,
                         human_velocity: np.ndarray, activation: float | None = None) -> list[CriticalPair]:
         """The pairs besides the critical one that may need a row, from the distances of the last

@@ -15,6 +15,7 @@ from jssa.geometry import DistanceModel, Obstacle
 from jssa.guard import GUARD_INDEX, GuardFilter, GuardParams, receiving_hand_id
 from jssa.human import HumanPose, human_capsules
 from jssa.jpc import JerkPlanner, PlanningError
+from jssa.multi import MultiJSSAFilter
 from jssa.robot import RobotModel
 from jssa.safety import IndexParams, InvalidParameter, JSSAFilter, admissible_jerk
 from jssa.scenario import load_scenario
@@ -220,9 +221,48 @@ def test_the_single_pair_tick_in_one_kernel_is_its_pieces(robot, shape, chain, r
     assert solved >= 5 and coal >= 8
 
 
-def test_the_guard_and_the_single_pair_filters_of_the_paper_s_row_run_in_one_kernel(robot):
-    """The guard, and the paper's jssa and cbf (the same row, its own bound) on their critical
-    pair, do; every pair, ssa, ssm and the reference run the pieces."""
+@pytest.mark.parametrize("people", [1, 2])
+def test_the_every_pair_tick_in_one_kernel_is_its_pieces(robot, shape, chain, rng, people):
+    """`EveryPairTick` (pairs, critical pair, candidates, their rows, U and the check of u0 in one
+    call) against `MultiJSSAFilter.candidate_pairs` and `__call__` on the compiled pieces, on
+    random states with the table (its pairs among the rows): the same pair, rows, command,
+    telemetry and U."""
+    dm = DistanceModel(robot, shape.radii, [TABLE], people=people, chain=chain)
+    f = MultiJSSAFilter(robot, IndexParams(), 0.008, activation=0.5)
+    f.use_compiled(chain)
+    tick = f.compiled_tick(dm)
+    acted = several = 0
+    for i in range(60):
+        q, dq, ddq = _state(robot, rng)
+        if i % 3 == 0:   # slow: few candidates beyond the activation distance
+            dq, ddq = 0.05 * dq, 0.05 * ddq
+        near = [HumanPose(rng.uniform(0.3, 1.0), rng.uniform(-0.6, 0.6), rng.uniform(-np.pi, np.pi))
+                for _ in range(people)]
+        seg = np.concatenate([human_capsules(p, shape) for p in near])
+        vel = rng.normal(scale=0.3, size=seg.shape)
+        u_nom = rng.uniform(-1, 1, 6) * robot.limits.jerk
+        pair, out, (lo, hi) = tick(q, dq, ddq, u_nom, seg, vel)
+        rows = f.rows
+        ref_pair = dm.critical_pair(seg, vel, q=q)
+        robot.prepare(q, dq, ddq)
+        others = f.candidate_pairs(dm, seg, vel, 0.5)
+        bounds = f.jerk_box(q, dq, ddq)
+        ref = f(q, dq, ddq, u_nom, ref_pair, others, bounds=bounds)
+        assert (pair.robot_link, pair.agent_id) == (ref_pair.robot_link, ref_pair.agent_id)
+        assert (out.active, out.infeasible, rows) == (ref.active, ref.infeasible, f.rows)
+        np.testing.assert_allclose(out.u, ref.u, atol=1e-6 * robot.limits.jerk.max())
+        for name in ("d", "d_dot", "d_ddot", "phi", "rel_velocity", "rel_acceleration"):
+            assert getattr(out, name) == pytest.approx(getattr(ref, name), abs=1e-9), name
+        np.testing.assert_array_equal(lo, bounds[0])
+        np.testing.assert_array_equal(hi, bounds[1])
+        acted += ref.active
+        several += rows >= 3
+    assert acted >= 10 and several >= 10
+
+
+def test_the_guard_and_the_filters_of_the_paper_s_row_run_in_one_kernel(robot):
+    """The guard, the paper's jssa (its single pair and every pair) and cbf (the same row, its own
+    bound) do; ssa, ssm and the reference run the pieces."""
     one = {}
     for algo, paper, constraints, backend in [("jssa", True, "single", "compiled"), ("jssa", True, "all", "compiled"),
                                               ("jssa", False, "single", "compiled"), ("cbf", False, "single", "compiled"),
@@ -233,6 +273,7 @@ def test_the_guard_and_the_single_pair_filters_of_the_paper_s_row_run_in_one_ker
                                                           backend=backend), [TABLE])
         one[(algo, paper, constraints, backend)] = ctrl._compiled_tick is not None
     assert [k for k, v in one.items() if v] == [("jssa", True, "single", "compiled"),
+                                                ("jssa", True, "all", "compiled"),
                                                 ("jssa", False, "single", "compiled"),
                                                 ("cbf", False, "single", "compiled")]
 
