@@ -39,7 +39,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import CriticalPair
 from .safety import RHO_MIN, FilterOutput
 
 try:  # numba is a dependency; without it (an unusual install) the reference step runs
