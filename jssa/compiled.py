@@ -1634,7 +1634,8 @@ def guard_rows(chain: SerialChain, caps, q, dq, ddq, human_segments, human_veloc
 def warm_up() -> float:
     """Compile the kernels, or load them from the disk cache: the planner's (`jssa.compiled_plan`),
     then a few guarded ticks of the FANUC with a person near (the receiving hand and a table
-    included) and two of the paper's filter, and the pieces of both filters' one-kernel ticks
+    included) and two of the paper's filter on every pair and on its single pair, and the pieces of
+    the one-kernel ticks
     (which a tick runs when coal answers a box pair). Returns the seconds it took: tens of seconds
     the first time after an install, under a second after."""
     import time
@@ -1655,9 +1656,11 @@ def warm_up() -> float:
         for x in (2.0, 0.7, 0.5, 0.4):
             tick = ctrl.step(HumanPose(x, 0.0, math.pi, right_hand=np.array([x - 0.3, 0.2, 1.1])))
     # the paper's filter: its critical point's row and U (jssa.safety.JSSAFilter.constraint_row)
-    paper = Controller(RobotModel(), "home", ControllerConfig(paper=True), [table], start=np.radians([0, 30, -10, 0, -60, 0]))
-    for x in (2.0, 0.5):
-        tick = paper.step(HumanPose(x, 0.0, math.pi))
+    for constraints in ("all", "single"):   # (every pair, then its single pair)
+        paper = Controller(RobotModel(), "home", ControllerConfig(paper=True, constraints=constraints), [table],
+                           start=np.radians([0, 30, -10, 0, -60, 0]))
+        for x in (2.0, 0.5):
+            tick = paper.step(HumanPose(x, 0.0, math.pi))
     # and its pieces, which a tick runs when coal answers a box pair (`SinglePairTick`)
     segs, vel = tick.human_segments, np.zeros_like(tick.human_segments)
     pair = paper.distance.critical_pair(segs, vel, q=paper.q)

@@ -73,3 +73,20 @@ def test_native_clock_times_the_library_calls_and_puts_them_back():
         np.linalg.norm(np.ones(3))  # (numpy is not a native library call of the step: not counted)
         assert clock.total == seen
     assert pin.framesForwardKinematics is original
+
+
+def test_warm_up_loads_every_one_kernel_tick_so_the_bench_never_compiles_under_its_clock():
+    """A kernel compiled while the native clock is installed sees its timing wrappers as callees
+    and fails to type: `jssa.compiled.warm_up` (which `bench` runs first, and `make install`) must
+    reach every kernel a tick calls from Python. Checked in a fresh process, where the kernels
+    that warm_up did not reach have no signature."""
+    import subprocess
+    import sys
+
+    code = ("from jssa import compiled; compiled.warm_up(); "
+            "names = ['_single_pair_tick', '_every_pair_tick', '_guard_tick', '_critical_pair', '_critical_row', "
+            "'_admissible_jerk', '_guard_rows', '_brake_clearance']; "
+            "print(' '.join(n for n in names if not getattr(compiled, n).signatures))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "", f"warm_up did not load: {out.stdout.strip()}"
