@@ -1099,6 +1099,10 @@ class PairTable:
         self.pair_agent = np.ascontiguousarray(pair_agent, dtype=np.int64)
         self.fixtures = np.ascontiguousarray(np.reshape(fixtures, (-1, 2, 3)), dtype=float)
         self.fixture_radius = np.ascontiguousarray(fixture_radius, dtype=float).reshape(-1)
+        # the chain's and the table's arrays, the first arguments of every one-kernel tick
+        self.tick_args = (chain.parent, chain.R_placement, chain.p_placement, chain.axis, chain.v_index, chain.support,
+                          chain.capsule_joint, chain.capsule_ends, chain.capsule_radius, self.movable, self.pair_robot,
+                          self.pair_kind, self.pair_agent, self.pair_radius, self.fixtures, self.fixture_radius)
 
     def __call__(self, q, human_segments: np.ndarray, human_radii: np.ndarray) -> np.ndarray:
         """Every pair at q, row k for pair k: [d, M, H, t, E]: the surface distance (m), the closest
@@ -1208,9 +1212,7 @@ class SinglePairTick:
     def __init__(self, chain: SerialChain, distance, jssa_filter, row: CompiledRow, box: JerkBox):
         self.chain, self.distance, self.filter, self.row, self.box = chain, distance, jssa_filter, row, box
         t = distance._pair_table
-        self._args = (chain.parent, chain.R_placement, chain.p_placement, chain.axis, chain.v_index, chain.support,
-                      chain.capsule_joint, chain.capsule_ends, chain.capsule_radius, t.movable, t.pair_robot,
-                      t.pair_kind, t.pair_agent, t.pair_radius, t.fixtures, t.fixture_radius)
+        self._args = t.tick_args
         self._h_radii = np.ascontiguousarray(distance.human_radii, dtype=float)
         self._every_pair = np.ones(len(t.pair_robot), dtype=np.bool_)
         self.n = chain.nv
@@ -1325,9 +1327,7 @@ class EveryPairTick:
     def __init__(self, chain: SerialChain, distance, multi_filter, row: CompiledRow, box: JerkBox):
         self.distance, self.filter, self.row, self.box = distance, multi_filter, row, box
         t = distance._pair_table
-        self._args = (chain.parent, chain.R_placement, chain.p_placement, chain.axis, chain.v_index, chain.support,
-                      chain.capsule_joint, chain.capsule_ends, chain.capsule_radius, t.movable, t.pair_robot,
-                      t.pair_kind, t.pair_agent, t.pair_radius, t.fixtures, t.fixture_radius)
+        self._args = t.tick_args
         self._h_radii = np.ascontiguousarray(distance.human_radii, dtype=float)
         self._every_pair = np.ones(len(t.pair_robot), dtype=np.bool_)
         self.n = chain.nv
@@ -1572,9 +1572,7 @@ class GuardTick:
         self.distance, self.filter = distance, guard_filter
         self.last_rows = np.empty((0, chain.nv + 2))
         t = distance._pair_table
-        self._args = (chain.parent, chain.R_placement, chain.p_placement, chain.axis, chain.v_index, chain.support,
-                      chain.capsule_joint, chain.capsule_ends, chain.capsule_radius, t.movable, t.pair_robot,
-                      t.pair_kind, t.pair_agent, t.pair_radius, t.fixtures, t.fixture_radius)
+        self._args = t.tick_args
         self._h_radii = np.ascontiguousarray(distance.human_radii, dtype=float)
         self._among = np.ascontiguousarray(distance.person_pair & distance.movable_pair)
         self._fixture_pair = np.ascontiguousarray(~distance.person_pair & distance.movable_pair)
