@@ -1099,6 +1099,7 @@ class PairTable:
         self.pair_agent = np.ascontiguousarray(pair_agent, dtype=np.int64)
         self.fixtures = np.ascontiguousarray(np.reshape(fixtures, (-1, 2, 3)), dtype=float)
         self.fixture_radius = np.ascontiguousarray(fixture_radius, dtype=float).reshape(-1)
+        self.every_pair = np.ones(len(self.pair_robot), dtype=np.bool_)   # the mask of no choice
         # the chain's and the table's arrays, the first arguments of every one-kernel tick
         self.tick_args = (chain.parent, chain.R_placement, chain.p_placement, chain.axis, chain.v_index, chain.support,
                           chain.capsule_joint, chain.capsule_ends, chain.capsule_radius, self.movable, self.pair_robot,
@@ -1211,16 +1212,14 @@ class SinglePairTick:
 
     def __init__(self, chain: SerialChain, distance, jssa_filter, row: CompiledRow, box: JerkBox):
         self.chain, self.distance, self.filter, self.row, self.box = chain, distance, jssa_filter, row, box
-        t = distance._pair_table
+        self._table = t = distance._pair_table
         self._args = t.tick_args
-        self._h_radii = np.ascontiguousarray(distance.human_radii, dtype=float)
-        self._every_pair = np.ones(len(t.pair_robot), dtype=np.bool_)
         self.n = chain.nv
 
     def __call__(self, q, dq, ddq, u_nom, human_segments, human_velocity):
         dm, f, n = self.distance, self.filter, self.n
-        rows, out = _single_pair_tick(*self._args, q, dq, ddq, u_nom, human_segments, human_velocity, self._h_radii,
-                                      self._every_pair, self.row.P, self.row.credit_robot, self.row.rate_closing,
+        rows, out = _single_pair_tick(*self._args, q, dq, ddq, u_nom, human_segments, human_velocity, dm.human_radii,
+                                      self._table.every_pair, self.row.P, self.row.credit_robot, self.row.rate_closing,
                                       self.box.jmax, self.box.amax, self.box.C)
         e = 4 * n + 7
         if out[e] == -1.0:   # coal answers a box pair: the pieces
@@ -1326,16 +1325,14 @@ class EveryPairTick:
 
     def __init__(self, chain: SerialChain, distance, multi_filter, row: CompiledRow, box: JerkBox):
         self.distance, self.filter, self.row, self.box = distance, multi_filter, row, box
-        t = distance._pair_table
+        self._table = t = distance._pair_table
         self._args = t.tick_args
-        self._h_radii = np.ascontiguousarray(distance.human_radii, dtype=float)
-        self._every_pair = np.ones(len(t.pair_robot), dtype=np.bool_)
         self.n = chain.nv
 
     def __call__(self, q, dq, ddq, u_nom, human_segments, human_velocity):
         dm, f, n, box = self.distance, self.filter, self.n, self.box
         pairs, rows, out = _every_pair_tick(*self._args, q, dq, ddq, u_nom, human_segments, human_velocity,
-                                            self._h_radii, self._every_pair, self.row.P, self.row.credit_robot,
+                                            dm.human_radii, self._table.every_pair, self.row.P, self.row.credit_robot,
                                             self.row.rate_closing, f.activation, box.jmax, box.amax, box.C)
         e = 3 * n + 8
         if out[e] == -1.0:   # coal answers a box pair: the pieces
@@ -1571,9 +1568,8 @@ class GuardTick:
     def __init__(self, chain: SerialChain, distance, guard_filter):
         self.distance, self.filter = distance, guard_filter
         self.last_rows = np.empty((0, chain.nv + 2))
-        t = distance._pair_table
+        self._table = t = distance._pair_table
         self._args = t.tick_args
-        self._h_radii = np.ascontiguousarray(distance.human_radii, dtype=float)
         self._among = np.ascontiguousarray(distance.person_pair & distance.movable_pair)
         self._fixture_pair = np.ascontiguousarray(~distance.person_pair & distance.movable_pair)
         robot, p, g, tau = guard_filter.robot, guard_filter.params, guard_filter.guard, guard_filter.tau
@@ -1587,7 +1583,7 @@ class GuardTick:
 
     def __call__(self, q, dq, ddq, u_nom, human_segments, human_velocity):
         dm, f, n, box = self.distance, self.filter, self.n, self.box
-        pairs, rows, out = _guard_tick(*self._args, q, dq, ddq, u_nom, human_segments, human_velocity, self._h_radii,
+        pairs, rows, out = _guard_tick(*self._args, q, dq, ddq, u_nom, human_segments, human_velocity, dm.human_radii,
                                        self._among, self._fixture_pair, self._reach, self._P, self._F, *self._rules,
                                        f.receiving_index, box.jmax, box.amax, box.C)
         e = 3 * n + 9

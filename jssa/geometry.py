@@ -236,7 +236,6 @@ class DistanceModel:
             self._pair_table = PairTable(chain, self.movable, self.pair_robot, kind, agent,
                                          [r for _, _, r in self.pair_info], np.reshape(ends, (-1, 2, 3)),
                                          [ob.radius if ob.kind == "capsule" else 0.0 for ob in self.obstacles])
-            self._every_pair = np.ones(len(self.pair_info), dtype=np.bool_)
             # per pair, what its CriticalPair says of it: robot link id, agent id, joint, radius sum
             self._pair_fixed = [(robot.capsules[ri].id, a, int(robot.capsule_joint[ri]), robot.capsules[ri].radius + r)
                                 for ri, a, r in self.pair_info]
@@ -302,7 +301,7 @@ class DistanceModel:
 
     def _critical_pair_compiled(self, q, human_segments, human_velocity, among) -> CriticalPair:
         rows, closest = self._pair_table.critical(q, human_segments, human_velocity, self.human_radii,
-                                                  self._every_pair if among is None else among)
+                                                  self._pair_table.every_pair if among is None else among)
         if closest[0] >= 0.0:
             return self.compiled_pair(rows, closest)
         # a robot axis inside a box (the signed distance) or parallel to its face (which point)
