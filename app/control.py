@@ -36,10 +36,11 @@ from jssa.dynamics import TAU
 from jssa.human import HumanPose
 from jssa.safety import IndexParams
 
+from jssa.scenario import Scenario
 from jssa.tasks import HoldTask, WaypointTask, at_rest
 
 from .inputs import HumanInput, People
-from .world import mode_of, mode_settings
+from .world import PickPlace, RobotSpec, build_for_mode, give_task, mode_of, mode_settings
 
 STOP_TIME_LIMIT = 0.5
 """At shutdown, the longest the loop keeps ticking to bring the arm to rest (s)."""
@@ -154,6 +155,108 @@ class LoopStats:
     error: str | None
 
 
+@dataclass(frozen=True)
+class Recipe:
+    """What a controller is built from: the cell and its people (`scenario`), the filter and
+    its settings, and the guard mode (app.world.GUARD_LABEL). Plain data, so a GUI action can
+    hand it to a control loop in another process."""
+
+    scenario: Scenario
+    algorithm: str
+    params: IndexParams
+    mode: str
+
+
+@dataclass(frozen=True)
+class ControllerBuilder:
+    """Builds the demo's controllers (each on its own model of the arm) and gives them the
+    demo's tasks: the one place both the server and a control loop in its own process get
+    them from."""
+
+    robot_spec: RobotSpec
+    backend: str = "compiled"
+    pick_place: PickPlace | None = None
+    tracked: bool = False  # people from a tracker: no sample after its timeout, and the arm stops at once
+
+    def build(self, recipe: Recipe) -> Controller:
+        c = build_for_mode(recipe.scenario, recipe.algorithm, recipe.params, recipe.mode,
+                           robot=self.robot_spec.load(), backend=self.backend)
+        if self.tracked:
+            # the receiver's timeout is the tracking timeout: the control loop gives the
+            # controller no sample once it passed, and the controller stops the arm at once
+            c.config.tracking_timeout = 0.0
+        return c
+
+    def give(self, controller: Controller, task: str) -> None:
+        give_task(controller, task, self.pick_place)
+
+    def warm_up(self, recipe: Recipe) -> None:
+        """A few ticks of a throwaway controller: the first step of a process loads the compiled
+        kernels (most of a second: a hundred ticks late, or a hundred cycles of a Stream Motion
+        controller, which would stop the arm); done before a control loop starts. The kernels'
+        own warm-up too: these three ticks need not build the guard's rows (a kernel of its own,
+        90 ms from the disk cache, seconds to compile, at the first tick that does)."""
+        if self.backend == "compiled":
+            from jssa.compiled import warm_up
+
+            warm_up()
+        c = self.build(recipe)
+        for x in (2.0, 0.6, 0.35):
+            c.step([HumanPose(x, 1.5 * p, math.pi) for p in range(c.people)])
+
+
+# ---- the GUI's commands: plain data, run on the control thread as cmd(loop) -------------------
+@dataclass(frozen=True)
+class SetSafety:
+    """The filter's settings; `mode`: what jssa guards (app.world.GUARD_LABEL), None: as it is."""
+
+    algorithm: str
+    params: IndexParams
+    mode: str | None = None
+
+    def __call__(self, loop: "ControlLoop") -> None:
+        loop.set_safety(self.algorithm, self.params, self.mode)
+
+
+@dataclass(frozen=True)
+class SetTask:
+    task: str
+
+    def __call__(self, loop: "ControlLoop") -> None:
+        loop.set_task(self.task, loop.builder.give)
+
+
+@dataclass(frozen=True)
+class SetPaused:
+    paused: bool
+
+    def __call__(self, loop: "ControlLoop") -> None:
+        loop.set_paused(self.paused)
+
+
+@dataclass(frozen=True)
+class Reset:
+    """The arm home at rest, the counts cleared, the task given again, running."""
+
+    def __call__(self, loop: "ControlLoop") -> None:
+        loop.reset(loop.builder.give)
+        loop.set_paused(False)
+
+
+def _chain(source: Future, target: Future, then: Callable[[object], object] | None = None) -> None:
+    """target gets source's outcome (passed through `then` when it succeeded)."""
+    def done(f: Future) -> None:
+        if f.exception() is not None:
+            target.set_exception(f.exception())
+            return
+        try:
+            target.set_result(f.result() if then is None else then(f.result()))
+        except Exception as e:  # noqa: BLE001 - handed to the caller
+            target.set_exception(e)
+
+    source.add_done_callback(done)
+
+
 @dataclass
 class _PendingSwap:
     controller: Controller
@@ -168,9 +271,10 @@ class ControlLoop:
     """The 125 Hz control thread around one `Controller` (replaceable by `swap`)."""
 
     def __init__(self, controller: Controller, people: People | HumanInput, sink: Callable[[object], None] | None = None,
-                 tau: float = TAU, world: int = 0, task: str = "home"):
+                 tau: float = TAU, world: int = 0, task: str = "home", builder: ControllerBuilder | None = None):
         self.controller = controller
-        self.people = people if isinstance(people, People) else People([people])
+        self.people = People([people]) if isinstance(people, HumanInput) else people
+        self.builder = builder
         self.people.set_clock(self.played_time)
         self.sink = sink or (lambda item: None)
         self.tau = tau
@@ -291,6 +395,47 @@ class ControlLoop:
         self.submit(begin).add_done_callback(started)
         return done
 
+    def _built(self, recipe: Recipe, then: Callable[[Controller], Future]) -> Future:
+        """Build recipe's controller on a thread of its own (the ticks go on meanwhile), then
+        `then(controller)`; the future gets its outcome, or the build's error."""
+        done: Future = Future()
+
+        def build() -> None:
+            try:
+                controller = self.builder.build(recipe)
+            except Exception as e:  # noqa: BLE001 - handed to the caller; nothing changed
+                done.set_exception(e)
+                return
+            _chain(then(controller), done)
+
+        threading.Thread(target=build, name="jssa-build", daemon=True).start()
+        return done
+
+    def hand_over(self, recipe: Recipe, on_swap: Callable[[], None] | None = None) -> Future:
+        """Any thread. The arm to a controller built from `recipe`, at its next rest
+        (`swap_at_rest`); `on_swap()` runs on this thread just before the swap."""
+        return self._built(recipe, lambda c: self.swap_at_rest(
+            c, self.builder.give, None if on_swap is None else (lambda loop: on_swap())))
+
+    def play(self, recipe: Recipe, world: int, on_swap: Callable[[float], None] | None = None) -> Future:
+        """Any thread. Another cell from the next tick (a controller built from `recipe`, the
+        cell's generation `world`, its scenario's task), running; `on_swap(t0)` runs between the
+        same two ticks, t0 the simulated time (s) of the first tick of the new cell, where the
+        people start to follow its paths. The future gets t0."""
+        def swap_to(controller: Controller) -> Future:
+            def swap(loop: "ControlLoop") -> float:
+                # the swap first: with --stream-motion it refuses while the arm moves, and then nothing changed
+                loop.swap(controller, world, recipe.scenario.task)
+                loop.set_paused(False)
+                t0 = loop.now()
+                if on_swap is not None:
+                    on_swap(t0)
+                return t0
+
+            return self.submit(swap)
+
+        return self._built(recipe, swap_to)
+
     def _try_swap(self) -> None:
         p = self._pending
         if p is None:
@@ -350,24 +495,8 @@ class ControlLoop:
 
     # ---- statistics (any thread) -------------------------------------------------------------
     def stats(self) -> LoopStats:
-        period, lateness, step = self._period.copy(), self._lateness.copy(), self._step.copy()
-        ok = np.isfinite(period)
-        if not ok.any():
-            nan = float("nan")
-            return LoopStats(self.seq, nan, nan, nan, nan, nan, nan, self.overruns, self.missed, self.state, self.error)
-        return LoopStats(
-            ticks=self.seq,
-            period_mean_ms=float(np.mean(period[ok]) * 1e3),
-            period_max_ms=float(np.max(period[ok]) * 1e3),
-            lateness_max_ms=float(np.max(lateness[ok]) * 1e3),
-            lateness_p99_ms=float(np.percentile(lateness[ok], 99) * 1e3),
-            step_mean_ms=float(np.mean(step[ok]) * 1e3),
-            step_max_ms=float(np.max(step[ok]) * 1e3),
-            overruns=self.overruns,
-            missed=self.missed,
-            state=self.state,
-            error=self.error,
-        )
+        return loop_stats(self._period.copy(), self._lateness.copy(), self._step.copy(), self.seq, self.overruns,
+                          self.missed, self.state, self.error)
 
     @property
     def state(self) -> str:
@@ -505,6 +634,28 @@ class ControlLoop:
                 break
             if fut.set_running_or_notify_cancel():
                 fut.set_exception(RuntimeError("the control loop has stopped"))
+
+
+def loop_stats(period: np.ndarray, lateness: np.ndarray, step: np.ndarray, ticks: int, overruns: int, missed: int,
+               state: str, error: str | None) -> LoopStats:
+    """LoopStats of a timing window (s; NaN where no tick was recorded yet)."""
+    ok = np.isfinite(period)
+    if not ok.any():
+        nan = float("nan")
+        return LoopStats(ticks, nan, nan, nan, nan, nan, nan, overruns, missed, state, error)
+    return LoopStats(
+        ticks=ticks,
+        period_mean_ms=float(np.mean(period[ok]) * 1e3),
+        period_max_ms=float(np.max(period[ok]) * 1e3),
+        lateness_max_ms=float(np.max(lateness[ok]) * 1e3),
+        lateness_p99_ms=float(np.percentile(lateness[ok], 99) * 1e3),
+        step_mean_ms=float(np.mean(step[ok]) * 1e3),
+        step_max_ms=float(np.max(step[ok]) * 1e3),
+        overruns=overruns,
+        missed=missed,
+        state=state,
+        error=error,
+    )
 
 
 def fmt_ms(v: float) -> str:

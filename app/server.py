@@ -16,7 +16,6 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import ipaddress
-import math
 import socket
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,7 +24,7 @@ import numpy as np
 import viser
 
 from jssa.controller import Controller, ControllerConfig
-from jssa.human import HumanPose, HumanShape
+from jssa.human import HumanShape
 from jssa.human_frame import HumanFrameReceiver
 from jssa.human_record import FrameRecorder
 from jssa.robot import RobotModel
@@ -33,13 +32,13 @@ from jssa.guard import default_params
 from jssa.safety import IndexParams, InvalidParameter
 from jssa.scenario import Scenario, ScenarioError
 
-from .control import Applied, ControlLoop
+from .control import Applied, ControlLoop, ControllerBuilder, Recipe, Reset, SetPaused, SetSafety, SetTask
 from .gui import DemoGui
 from .inputs import MAX_PEOPLE, HumanInput, People
 from .scene import Avatar, ScenePusher, SceneView
 from .streaming import LiveStream, PortTaken, Publisher, RecordingInfo, check_port_free, display_host
-from .world import (ALGORITHMS, D_MIN_LIMIT, GUARD_LABEL, TASKS, PickPlace, RobotSpec, World, build_for_mode, guard_mode,
-                    default_scenario, give_task, load_cell, newcomer_spot, safety_params, with_people)
+from .world import (ALGORITHMS, D_MIN_LIMIT, GUARD_LABEL, TASKS, PickPlace, RobotSpec, World, guard_mode,
+                    default_scenario, load_cell, newcomer_spot, safety_params, with_people)
 
 SWAP_TIMEOUT = 10.0
 """Longest a GUI action waits for the arm to be handed to another controller (s); the control
@@ -147,6 +146,7 @@ class DemoApp:
         self.world = self._world(scenario, 0)
         self.people = People([self._new_input(pose, p) for p, pose in enumerate(scenario.human_poses(0.0))])
         self._crowd_recorded = False
+        self.builder = ControllerBuilder(self.robot_spec, cfg.backend, self.pick_place, tracked=self.receiver is not None)
         controller = self._build(scenario, algorithm, params, mode)
         self.publisher = Publisher(self._rerun_robot(), self.shape, self.world.obstacles, params.d_min, self.live,
                                    cfg.recordings_dir)
@@ -154,12 +154,14 @@ class DemoApp:
             self.publisher.frame_recorder = FrameRecorder()
             self.receiver.on_taken = self.publisher.frame_recorder.write
         if cfg.stream_motion is None:
-            self.loop = ControlLoop(controller, self.people, self.publisher.put, world=0, task=scenario.task)
+            self.loop = ControlLoop(controller, self.people, self.publisher.put, world=0, task=scenario.task,
+                                    builder=self.builder)
         else:  # the arm of a Stream Motion controller (app.stream_link): its statuses are the clock
             from .stream_link import StreamControlLoop
 
             self.loop = StreamControlLoop(controller, self.people, cfg.stream_motion, self.publisher.put, world=0,
-                                          task=scenario.task, give=self._give, lookahead=cfg.stream_lookahead)
+                                          task=scenario.task, give=self.builder.give, lookahead=cfg.stream_lookahead,
+                                          builder=self.builder)
         if cfg.scenario:
             for p, human in enumerate(self.people):
                 human.play(scenario, 0.0, p)
@@ -208,16 +210,15 @@ class DemoApp:
         return World(scenario, generation, obstacles=list(scenario.obstacles),
                      home_deg=np.degrees(self.robot.home))
 
-    def _build(self, scenario: Scenario, algorithm: str, params: IndexParams, mode: str | None = None) -> Controller:
+    def _build(self, scenario: Scenario, algorithm: str, params: IndexParams, mode: str) -> Controller:
         """A controller for the scenario's cell and people, on its own model of the demo's arm,
-        in guard `mode` (GUARD_LABEL; default: the running controller's)."""
-        controller = build_for_mode(scenario, algorithm, params, mode or self.applied.mode, robot=self.robot_spec.load(),
-                                    backend=self.config.backend)
-        if self.receiver is not None:
-            # the receiver's timeout is the tracking timeout: the control loop gives the
-            # controller no sample once it passed, and the controller stops the arm at once
-            controller.config.tracking_timeout = 0.0
-        return controller
+        in guard `mode` (GUARD_LABEL)."""
+        return self.builder.build(Recipe(scenario, algorithm, params, mode))
+
+    def _recipe(self, scenario: Scenario) -> Recipe:
+        """The running controller's settings for another cell or number of people."""
+        a = self.applied
+        return Recipe(scenario, a.algorithm, a.params, a.mode)
 
     @staticmethod
     def _mode(paper: bool, constraints: str | None, scenario: Scenario) -> str:
@@ -242,23 +243,9 @@ class DemoApp:
         if scenario.people > MAX_PEOPLE:
             raise ScenarioError(f"{scenario.source}: {scenario.people} people; the demo shows at most {MAX_PEOPLE}")
 
-    def _give(self, controller: Controller, task: str) -> None:
-        give_task(controller, task, self.pick_place)
-
     def _warm_up(self, scenario: Scenario) -> None:
-        """A few ticks of a throwaway controller: the first step of a process loads the compiled
-        kernels (most of a second: a hundred ticks late, or a hundred cycles of a Stream Motion
-        controller, which would stop the arm); done before the control loop starts. The kernels'
-        own warm-up too: these three ticks need not build the guard's rows (a kernel of its own,
-        90 ms from the disk cache, seconds to compile, at the first tick that does)."""
-        if self.config.backend == "compiled":
-            from jssa.compiled import warm_up
-
-            warm_up()
-        a = self.applied
-        c = self._build(scenario, a.algorithm, a.params, a.mode)
-        for x in (2.0, 0.6, 0.35):
-            c.step([HumanPose(x, 1.5 * p, math.pi) for p in range(c.people)])
+        """The compiled kernels loaded before the control loop starts (ControllerBuilder.warm_up)."""
+        self.builder.warm_up(self._recipe(scenario))
 
     @property
     def streaming(self) -> bool:
@@ -384,7 +371,7 @@ class DemoApp:
         except InvalidParameter as e:
             return False, f"refused: {e}"
         try:
-            await self._run(lambda loop: loop.set_safety(algorithm, params, constraints))
+            await self._run(SetSafety(algorithm, params, constraints))
         except Exception as e:  # noqa: BLE001
             return False, f"refused: {e}"
         a = self.applied  # (refreshed on the control thread before the command's future was done)
@@ -399,14 +386,14 @@ class DemoApp:
         if task == "handover":
             self.human.ensure_hand()
         try:
-            await self._run(lambda loop: loop.set_task(task, self._give))
+            await self._run(SetTask(task))
         except Exception as e:  # noqa: BLE001
             return False, f"refused: task {label}: {e}"
         return True, f"task: {label}" + (" (drag the small gizmo to move the hand)" if task == "handover" else "")
 
     async def toggle_pause(self) -> bool:
         paused = not self.loop.paused
-        await self._run(lambda loop: loop.set_paused(paused))
+        await self._run(SetPaused(paused))
         return paused
 
     async def reset(self) -> str | None:
@@ -418,7 +405,7 @@ class DemoApp:
         if not self.streaming:  # (the people first: the controller's reset then takes their new poses)
             people_back()
         try:
-            await self._run(lambda loop: (loop.reset(self._give), loop.set_paused(False)))
+            await self._run(Reset())
         except RuntimeError as e:  # --stream-motion while the arm moves: nothing changed
             return f"refused: {e}"
         if self.streaming:
@@ -426,9 +413,9 @@ class DemoApp:
         return None
 
     # ---- people (call with gui_lock held) ----------------------------------------------------
-    async def _hand_over(self, controller: Controller, on_swap=None) -> None:
-        """The arm to `controller` at its next rest (see ControlLoop.swap_at_rest)."""
-        fut = self.loop.swap_at_rest(controller, self._give, on_swap)
+    async def _hand_over(self, recipe: Recipe, on_swap=None) -> None:
+        """The arm to a controller built from `recipe`, at its next rest (see ControlLoop.hand_over)."""
+        fut = self.loop.hand_over(recipe, on_swap)
         await asyncio.wait_for(asyncio.wrap_future(fut), SWAP_TIMEOUT)
 
     async def add_person(self) -> tuple[bool, str]:
@@ -439,15 +426,10 @@ class DemoApp:
         if n >= MAX_PEOPLE:
             return False, f"refused: the demo shows at most {MAX_PEOPLE} people"
         spot = newcomer_spot(self.people.poses())
-        try:
-            a = self.applied
-            controller = await asyncio.to_thread(self._build, with_people(self.world.scenario, self.people.poses() + [spot]),
-                                                 a.algorithm, a.params, a.mode)
-        except Exception as e:  # noqa: BLE001
-            return False, f"refused: {e}"
+        recipe = self._recipe(with_people(self.world.scenario, self.people.poses() + [spot]))
         self.people.add(self._new_input(spot, n))  # the control thread reads it once the new controller runs
         try:
-            await self._hand_over(controller)
+            await self._hand_over(recipe)
         except Exception as e:  # noqa: BLE001 - the old controller goes on with the old people
             self.people.truncate(n)
             return False, f"refused: {e}"
@@ -465,10 +447,8 @@ class DemoApp:
         if n <= 1:
             return False, "refused: the first person stays"
         try:
-            a = self.applied
-            controller = await asyncio.to_thread(self._build, with_people(self.world.scenario, self.people.poses()[:n - 1]),
-                                                 a.algorithm, a.params, a.mode)
-            await self._hand_over(controller, lambda loop: self.people.truncate(n - 1))
+            await self._hand_over(self._recipe(with_people(self.world.scenario, self.people.poses()[:n - 1])),
+                                  lambda: self.people.truncate(n - 1))
         except Exception as e:  # noqa: BLE001
             return False, f"refused: {e}"
         self._sync_avatars()
@@ -485,24 +465,20 @@ class DemoApp:
             return False, f"refused: {e}"
         algorithm = algo_override or a.algorithm
         constraints = self._mode(False, None, sc) if ("paper" in sc.safety or "constraints" in sc.safety) else a.mode
-        controller = await asyncio.to_thread(self._build, sc, algorithm, params, constraints)
         world = self._world(sc, self.world.generation + 1)
         starts = sc.human_poses(0.0)
 
-        def swap(loop: ControlLoop) -> None:
-            # between two ticks: the people and the controller change together (the swap first:
-            # with --stream-motion it refuses while the arm moves, and then nothing changed)
-            loop.swap(controller, world.generation, sc.task)
+        def follow(t0: float) -> None:
+            # at the swap: the people of the new cell follow its paths from the first tick it runs (t0, s)
             for pose in starts[len(self.people):]:
                 self.people.add(self._new_input(pose, len(self.people)))
             self.people.truncate(len(starts))
-            loop.set_paused(False)
             for p, human in enumerate(self.people):
-                human.play(sc, loop.now(), p)
+                human.play(sc, t0, p)
 
         try:
-            await self._run(swap)
-        except RuntimeError as e:
+            await asyncio.wrap_future(self.loop.play(Recipe(sc, algorithm, params, constraints), world.generation, follow))
+        except Exception as e:  # noqa: BLE001 - the running cell goes on
             return False, f"refused: {e}"
         self._sync_avatars()
         self.world = world

@@ -56,8 +56,9 @@ class StreamControlLoop(ControlLoop):
 
     def __init__(self, controller: Controller, people: People | HumanInput, address: str, sink=None,
                  tau: float = TAU, world: int = 0, task: str = "home", give=None, lookahead: int = LOOKAHEAD,
-                 hold_cycles: int = 25, give_up_s: float = 5.0, start_timeout: float = 5.0, rest_s: float = REST_S):
-        super().__init__(controller, people, sink, tau, world, task)
+                 hold_cycles: int = 25, give_up_s: float = 5.0, start_timeout: float = 5.0, rest_s: float = REST_S,
+                 builder=None):
+        super().__init__(controller, people, sink, tau, world, task, builder)
         self.address = address
         self.host, self.port = sm.parse_address(address)   # ValueError
         self.client = StreamClient(self.host, self.port)    # StreamLinkError: the host does not resolve
