@@ -499,6 +499,11 @@ class ControlLoop:
                           self.missed, self.state, self.error)
 
     @property
+    def guarded(self) -> int:
+        """How many people the running controller guards."""
+        return self.controller.people
+
+    @property
     def state(self) -> str:
         if self._stopped.is_set():
             return "stopped"

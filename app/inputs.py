@@ -84,6 +84,11 @@ def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
     return (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw))
 
 
+def scenario_track(scenario: Scenario, person: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """Person `person`'s path (and right hand's) in `scenario`: what they follow while it plays."""
+    return (scenario.path, scenario.right_hand) if person == 0 else scenario.others[person - 1]
+
+
 class HumanInput:
     """The human's pose, shared by the GUI callbacks (writers) and the control thread (reader).
 
@@ -106,6 +111,22 @@ class HumanInput:
         self._scenario_t0 = 0.0
         self._tracker = None  # a jssa.human_frame.FrameTracker that drives this person, and its id
         self._track_id = 0
+        self._world = 0       # the cell's generation whose scenario plays
+        self._board = None    # a control loop in another process reads the pose here (app.loop_process.PoseBoard)
+        self._slot = 0
+
+    def attach(self, board, slot: int) -> None:
+        """Write the pose to slot `slot` of `board` from now on, whenever it changes."""
+        with self._lock:
+            self._board, self._slot = board, slot
+            self._publish()
+
+    def _publish(self, took_over: bool = False) -> None:
+        """The snapshot, and what plays, to the board (call with the lock held); `took_over`:
+        a client's move or a reset replaced what played."""
+        if self._board is not None:
+            self._board.write(self._slot, self._pose, self._world if self._scenario is not None else None,
+                              self._scenario_t0, took_over)
 
     def track(self, tracker, person_id: int) -> None:
         """From now on the person is where `tracker`'s latest fit of `person_id` says (the
@@ -215,17 +236,20 @@ class HumanInput:
             self._scenario = None
             self._set(self._start)
             self._revision += 1
+            self._publish(took_over=True)
 
-    def play(self, scenario: Scenario, t0: float, person: int = 0) -> None:
-        """Follow person `person`'s path of the scenario from simulated time t0 (s) until a drag
-        takes over; its start becomes this person's start."""
-        track = (scenario.path, scenario.right_hand) if person == 0 else scenario.others[person - 1]
+    def play(self, scenario: Scenario, t0: float, person: int = 0, world: int = 0) -> None:
+        """Follow person `person`'s path of the scenario (the cell of generation `world`) from
+        simulated time t0 (s) until a drag takes over; its start becomes this person's start."""
+        track = scenario_track(scenario, person)
         with self._lock:
             self._scenario = None if self._tracker is not None else track
             self._scenario_t0 = t0
+            self._world = world
             self._start = pose_at(*track, 0.0)
             self._set(self._start)
             self._revision += 1
+            self._publish()
 
     def ensure_hand(self) -> None:
         """Give the human a hand position (held out in front) if none was set."""
@@ -234,6 +258,7 @@ class HumanInput:
                 self._hand_local = DEFAULT_HAND_LOCAL.copy()
                 self._rebuild()
                 self._revision += 1
+                self._publish()
 
     # ---- client messages ---------------------------------------------------------------------
     def move_body(self, position, wxyz) -> Verdict:
@@ -272,6 +297,7 @@ class HumanInput:
             self._take_over()
             self._x, self._y, self._yaw = cx, cy, yaw
             self._rebuild()
+            self._publish(took_over=True)
         return Verdict(True, bool(reasons), tuple(reasons))
 
     def move_hand(self, position) -> Verdict:
@@ -302,6 +328,7 @@ class HumanInput:
                 self.counts[r] += 1
             self._hand_local = body_rotation(self._yaw).T @ (clamped - self._origin())
             self._rebuild()
+            self._publish(took_over=True)
         return Verdict(True, bool(reasons), tuple(reasons))
 
     def _refuse(self, reason: str) -> Verdict:
@@ -319,6 +346,13 @@ class People:
             raise ValueError("at least one person")
         self._inputs = list(inputs)
         self._clock = None
+        self._board = None
+
+    def attach(self, board) -> None:
+        """Everyone's pose to `board` (person i to slot i), the people added later's too."""
+        self._board = board
+        for i, h in enumerate(self._inputs):
+            h.attach(board, i)
 
     def set_clock(self, clock) -> None:
         """The simulated time (s) everyone's readers see a playing person at, now and for the
@@ -350,6 +384,8 @@ class People:
     def add(self, human: HumanInput) -> None:
         if self._clock is not None:
             human.clock = self._clock
+        if self._board is not None:
+            human.attach(self._board, len(self._inputs))
         self._inputs = self._inputs + [human]
 
     def truncate(self, n: int) -> None:

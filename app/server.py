@@ -69,6 +69,7 @@ class DemoConfig:
     stream_motion: str | None = None  # HOST:PORT of a FANUC Stream Motion controller: the loop runs on its clock
     stream_lookahead: int = 2         # ticks computed ahead of the controller's last status
     backend: str = "compiled"         # the safety path: compiled (jssa.compiled) | reference (Python)
+    loop: str = "process"             # the control loop: in a process of its own | a thread of the server's
 
 
 def is_loopback(host: str) -> bool:
@@ -100,6 +101,11 @@ class DemoApp:
         cfg = self.config
         if cfg.algorithm not in ALGORITHMS:
             raise InvalidParameter(f"unknown algorithm {cfg.algorithm!r} (choose one of {', '.join(ALGORITHMS)})")
+        if cfg.loop not in ("process", "thread"):
+            raise InvalidParameter(f"unknown control loop {cfg.loop!r} (choose process or thread)")
+        if cfg.loop == "process" and (cfg.stream_motion or cfg.human_udp is not None):
+            raise InvalidParameter("the control loop in a process of its own takes neither --stream-motion nor "
+                                   "--human-udp yet: run it as a thread (--loop thread)")
         self.robot_spec = RobotSpec(cfg.robot, cfg.capsules, cfg.limits)
         self.robot = self.robot_spec.load()  # for display and rerun; each controller has its own
         scenario = load_cell(cfg.scenario, self.robot_spec, self.robot) if cfg.scenario else default_scenario()
@@ -147,19 +153,23 @@ class DemoApp:
         self.people = People([self._new_input(pose, p) for p, pose in enumerate(scenario.human_poses(0.0))])
         self._crowd_recorded = False
         self.builder = ControllerBuilder(self.robot_spec, cfg.backend, self.pick_place, tracked=self.receiver is not None)
-        controller = self._build(scenario, algorithm, params, mode)
         self.publisher = Publisher(self._rerun_robot(), self.shape, self.world.obstacles, params.d_min, self.live,
                                    cfg.recordings_dir)
         if self.receiver is not None:  # a recording also writes the HumanFrames taken (jssa.human_record)
             self.publisher.frame_recorder = FrameRecorder()
             self.receiver.on_taken = self.publisher.frame_recorder.write
-        if cfg.stream_motion is None:
-            self.loop = ControlLoop(controller, self.people, self.publisher.put, world=0, task=scenario.task,
-                                    builder=self.builder)
+        if self.in_process:  # (its warm-up and first controller are built there, while this process serves)
+            from .loop_process import ProcessLoop
+
+            self.loop = ProcessLoop(self.builder, Recipe(scenario, algorithm, params, mode), self.people,
+                                    self.publisher.put, task=scenario.task, follow=bool(cfg.scenario))
+        elif cfg.stream_motion is None:
+            self.loop = ControlLoop(self._build(scenario, algorithm, params, mode), self.people, self.publisher.put,
+                                    world=0, task=scenario.task, builder=self.builder)
         else:  # the arm of a Stream Motion controller (app.stream_link): its statuses are the clock
             from .stream_link import StreamControlLoop
 
-            self.loop = StreamControlLoop(controller, self.people, cfg.stream_motion, self.publisher.put, world=0,
+            self.loop = StreamControlLoop(self._build(scenario, algorithm, params, mode), self.people, cfg.stream_motion, self.publisher.put, world=0,
                                           task=scenario.task, give=self.builder.give, lookahead=cfg.stream_lookahead,
                                           builder=self.builder)
         if cfg.scenario:
@@ -174,7 +184,8 @@ class DemoApp:
         self.pusher = ScenePusher(self.scene_view, self._scene_state, self.gui.refresh_status)
 
         self.publisher.start()
-        self._warm_up(scenario)  # (the first ticks of a process would miss their deadlines)
+        if not self.in_process:
+            self._warm_up(scenario)  # (the first ticks of a process would miss their deadlines)
         if not self.streaming:
             self.loop.start()
         self.pusher.start()
@@ -246,6 +257,11 @@ class DemoApp:
     def _warm_up(self, scenario: Scenario) -> None:
         """The compiled kernels loaded before the control loop starts (ControllerBuilder.warm_up)."""
         self.builder.warm_up(self._recipe(scenario))
+
+    @property
+    def in_process(self) -> bool:
+        """Whether the control loop runs in a process of its own (app.loop_process)."""
+        return self.config.loop == "process"
 
     @property
     def streaming(self) -> bool:
@@ -474,7 +490,7 @@ class DemoApp:
                 self.people.add(self._new_input(pose, len(self.people)))
             self.people.truncate(len(starts))
             for p, human in enumerate(self.people):
-                human.play(sc, t0, p)
+                human.play(sc, t0, p, world.generation)
 
         try:
             await asyncio.wrap_future(self.loop.play(Recipe(sc, algorithm, params, constraints), world.generation, follow))

@@ -179,10 +179,30 @@ def rss_mb(pid: int) -> float:
     return math.nan
 
 
-def cpu_seconds(pid: int) -> float:
+def cpu_seconds(pid: int | None) -> float:
+    if pid is None:
+        return 0.0
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def control_process(pid: int) -> int | None:
+    """The demo's control process (`--loop process`): the server's child that runs app.loop_process."""
+    children = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):  # (a child is listed under the thread that started it)
+        try:
+            children += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    for c in children:
+        try:
+            with open(f"/proc/{c}/cmdline", "rb") as f:
+                if b"multiprocessing" in f.read():
+                    return c
+        except OSError:
+            pass
+    return None
 
 
 # ---- clients --------------------------------------------------------------------------------------------------
@@ -398,7 +418,8 @@ def loop_report(loop: dict, t_start: float, t_end: float, stalls: list, tau: flo
 # ---- the run --------------------------------------------------------------------------------------------------
 def run(args) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="jssa-load-"))
-    demo = Demo(tmp, "--record", *(["--no-rerun"] if args.no_live else []))  # the live stream is on by default
+    demo = Demo(tmp, "--record", "--loop", args.loop,
+                *(["--no-rerun"] if args.no_live else []))  # the live stream is on by default
     if args.mem_probe:  # the same server under the sampling thread of MEMPROBE (the environment says what to sample)
         assert demo.cmd[1:3] == ["-m", "app.main"], demo.cmd
         demo.cmd[1:3] = ["-c", MEMPROBE]
@@ -409,11 +430,13 @@ def run(args) -> dict:
     try:
         demo.start()
         pid = demo.proc.pid
+        loop_pid = control_process(pid) if args.loop == "process" else None
         rss_samples: list[tuple[float, float]] = []
         machine: dict = {}
 
         async def on_window(t_start: float, t_end: float) -> dict:
             psi0, (tot0, steal0), cpu0, me0 = cpu_pressure_us(), cpu_jiffies(), cpu_seconds(pid), cpu_seconds(os.getpid())
+            loop0 = cpu_seconds(loop_pid)
             while True:
                 now = time.perf_counter()
                 rss_samples.append((now - t_start, rss_mb(pid)))
@@ -421,6 +444,7 @@ def run(args) -> dict:
                     break
                 await asyncio.sleep(min(1.0, t_end - now))
             psi1, (tot1, steal1), cpu1, me1 = cpu_pressure_us(), cpu_jiffies(), cpu_seconds(pid), cpu_seconds(os.getpid())
+            machine["control_process_cpu_share_of_one_core"] = (cpu_seconds(loop_pid) - loop0) / (t_end - t_start)
             machine["cpu_pressure_share"] = ((psi1 - psi0) * 1e-6 / (t_end - t_start)) if psi0 is not None else None
             machine["steal_share"] = (steal1 - steal0) / max(1, tot1 - tot0)
             machine["server_cpu_share_of_one_core"] = (cpu1 - cpu0) / (t_end - t_start)
@@ -470,7 +494,7 @@ def run(args) -> dict:
     summary_line = next((line for line in demo.lines if "overruns" in line and "missed" in line), None)
     round_trips = np.array([r for s in stats for r in s.round_trips])
     result = {
-        "clients": args.clients, "seconds": args.seconds, "gui_rate": args.gui_rate, "live_stream": not args.no_live,
+        "loop_in": args.loop, "clients": args.clients, "seconds": args.seconds, "gui_rate": args.gui_rate, "live_stream": not args.no_live,
         "flood_sliders": args.flood_sliders if args.gui_rate > 0 else None,
         "machine": {"cpus": os.cpu_count(), **machine,
                     "bare_sleep_loop_lateness_ms": pct(bare_late),
@@ -486,12 +510,16 @@ def run(args) -> dict:
             "errors": [e for s in stats for e in s.errors],
         },
         "flood": flood_result,
+        "lateness_p99_over_bare_loop_p99": None,
         "server_alive_at_end": alive,
         "server_exit_code": demo.proc.returncode,
         "server_summary": summary_line,
         "status_at_end": window.get("status_at_end"),
         "recording": str(rrds[0]) if args.keep else None,
     }
+    # the issue's figure: the demo loop's p99 lateness over the bare sleep loop's, the same run
+    bare_p99 = result["machine"]["bare_sleep_loop_lateness_ms"]["p99"]
+    result["lateness_p99_over_bare_loop_p99"] = result["loop"]["lateness_ms"]["p99"] / bare_p99 if bare_p99 else math.nan
     if args.raw:
         np.savez_compressed(args.raw, t_start=t_start, t_end=t_end, bare=bare, stalls=np.array(stalls).reshape(-1, 2),
                             rss=rss, **{k: v for k, v in loop.items()})
@@ -512,6 +540,7 @@ def format_report(r: dict) -> str:
     lines = [
         f"jssa-demo under load: {r['clients']} clients" + (f" + 1 client at {r['gui_rate']:g} messages/s" if r["gui_rate"] else "")
         + f", {r['seconds']:g} s, " + ("rerun live stream + recording on" if r["live_stream"] else "recording only (--no-rerun)")
+        + f"; the control loop in {'its own process' if r['loop_in'] == 'process' else 'a thread of the server'}"
         + f"; machine: {m['cpus']} CPUs",
         f"  {'':34s} {'p50':>8s} {'p99':>8s} {'max':>8s}",
         row("period", L["period_ms"]),
@@ -520,6 +549,7 @@ def format_report(r: dict) -> str:
         row("bare sleep loop, 1 ms deadlines", m["bare_sleep_loop_lateness_ms"]),
         row("bare sleep loop at these deadlines", L["bare_loop_at_these_deadlines_ms"]),
         row(f"lateness, {L['ticks_while_the_machine_ran']} ticks w/o a stall", L["lateness_while_the_machine_ran_ms"]),
+        f"  lateness p99 / the bare sleep loop's p99 (1 ms deadlines, same run): {r['lateness_p99_over_bare_loop_p99']:.2f}",
         f"  ticks {L['ticks']} (expected {L['ticks_expected']}), missing from the recording {L['ticks_missing_in_recording']}",
         f"  ticks that started after the next deadline: {L['ticks_late_by_a_tick_or_more']} "
         f"({L['deadlines_skipped']} deadlines skipped); loop overruns (work past the next deadline): {L['loop_overruns']}",
@@ -529,7 +559,9 @@ def format_report(r: dict) -> str:
         f"{m['bare_sleep_loop_stalls_over_0.5ms']}, > 1 ms: {m['bare_sleep_loop_stalls_over_1ms']}",
         f"  while the bare loop ran (no stall during the wait): {L['late_over_1ms_while_the_machine_ran']} ticks late > 1 ms, "
         f"{L['late_by_a_tick_while_the_machine_ran']} late by a tick or more",
-        f"  CPU: server {100 * m['server_cpu_share_of_one_core']:.0f}% of one core, the clients (this process) "
+        f"  CPU: server {100 * m['server_cpu_share_of_one_core']:.0f}% of one core"
+        + (f", its control process {100 * m['control_process_cpu_share_of_one_core']:.0f}%"
+           if r["loop_in"] == "process" else "") + ", the clients (this process) "
         f"{100 * m['clients_cpu_share_of_one_core']:.0f}%; steal {100 * m['steal_share']:.1f}%; "
         + (f"CPU pressure (some task waiting) {100 * m['cpu_pressure_share']:.1f}% of the time"
            if m["cpu_pressure_share"] is not None else "no CPU pressure counter"),
@@ -557,6 +589,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--clients", type=int, default=4, help="websocket clients that drag and click (default 4)")
+    p.add_argument("--loop", choices=("process", "thread"), default="process",
+                   help="where the demo runs its control loop (jssa-demo --loop; default process)")
     p.add_argument("--seconds", type=float, default=60.0, help="measured window (default 60)")
     p.add_argument("--gui-rate", type=float, default=0.0,
                    help="one more client sending this many messages a second (default 0: none)")

@@ -96,7 +96,7 @@ def test_page_renders_the_scene_and_a_mouse_drag_moves_the_human(demo, tmp_path)
             end = time.monotonic() + 10
             while time.monotonic() < end and len(demo.scene_view.avatars) < 2:
                 time.sleep(0.05)
-            assert len(demo.people) == 2 and demo.loop.controller.people == 2
+            assert len(demo.people) == 2 and demo.loop.guarded == 2
             end = time.monotonic() + 40
             while time.monotonic() < end and green_pixels(page) < before_green + 800:
                 time.sleep(0.5)
@@ -106,7 +106,7 @@ def test_page_renders_the_scene_and_a_mouse_drag_moves_the_human(demo, tmp_path)
             end = time.monotonic() + 10
             while time.monotonic() < end and len(demo.scene_view.avatars) > 1:
                 time.sleep(0.05)
-            assert len(demo.people) == 1 and demo.loop.controller.people == 1
+            assert len(demo.people) == 1 and demo.loop.guarded == 1
         finally:
             browser.close()
     assert np.isfinite(d_after)

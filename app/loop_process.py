@@ -1,0 +1,452 @@
+"""The demo's control loop in a process of its own (`jssa-demo --loop process`, the default).
+
+    server process                                    control process (spawned)
+    GUI callbacks -> HumanInput --PoseBoard (shared memory, a seqlock per person)--> BoardPeople
+    GUI actions ---> ProcessLoop --commands (pipe: SetSafety, hand_over, play, ...)--> ControlLoop
+    scene, rerun <-- ProcessLoop <--TickRecords, faults, replies (pipe, a sender thread)-- ControlLoop
+
+The control process runs the same `app.control.ControlLoop` as the thread does, with its own
+interpreter: viser's event loop, the scene pusher and the rerun publisher no longer hold the lock
+it needs when its deadline comes. Its tick reads the poses from shared memory (no message per
+drag), and hands each TickRecord to a sender thread, which pickles and sends it, so the tick never
+waits on the pipe. `ProcessLoop` is what the server holds instead of the loop: the same
+properties (latest, applied, stats, state, alive) and commands (submit, hand_over, play), each a
+Future the child's reply resolves.
+
+Either side sees the other end: the server when the pipe closes (the status says the control
+process exited, and the GUI refuses commands), the control process when the server's end closes
+(the server crashed or was killed): it brings the arm to rest with bounded jerk, as at a stop,
+and exits. Ctrl-C in a terminal reaches both processes; the control process ignores it, and the
+server stops it as it stops the thread.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import multiprocessing
+import pickle
+import queue
+import signal
+import threading
+import time
+from concurrent.futures import Future
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from jssa.dynamics import TAU
+from jssa.human import HumanPose
+from jssa.scenario import pose_at
+
+from .control import (STOP_TIME_LIMIT, WINDOW, Applied, ControlLoop, ControllerBuilder, FaultEvent, LoopStats, Recipe,
+                      TickRecord, loop_stats)
+from .inputs import MAX_PEOPLE, People, scenario_track
+
+SLOT = 12
+"""Floats per person on the board: seq, world, t0, takeovers, x, y, yaw, has hand, hand x, y, z, (spare)."""
+
+START_TIMEOUT = 180.0
+"""Longest the server waits for the control process to load the kernels and build its first
+controller (s); a fresh kernel cache compiles for a minute or two."""
+
+
+class PoseBoard:
+    """Every person's pose in shared memory: each HumanInput of the server writes its own slot,
+    the control process reads all of them once per tick. A slot is a seqlock: its counter is odd
+    while the writer is inside, and a reader that saw it change reads again, so it never takes
+    half of a pose. A slot says what the person's input holds: the snapshot (a drag's), which
+    cell's scenario they follow and from when (world, t0; NaN when none), and how many times a
+    client's move or a reset took over."""
+
+    def __init__(self, raw):
+        self.raw = raw  # a multiprocessing RawArray("d", people * SLOT), handed to the child at spawn
+        self._a = np.frombuffer(raw, dtype=float).reshape(-1, SLOT)
+        self._last: list[tuple] = [(0.0, math.nan, math.nan, 0.0, HumanPose(0.0, 0.0, 0.0))] * len(self._a)
+
+    @classmethod
+    def create(cls, ctx, people: int = MAX_PEOPLE) -> "PoseBoard":
+        return cls(ctx.RawArray("d", people * SLOT))
+
+    def write(self, slot: int, pose: HumanPose, world: int | None, t0: float, took_over: bool) -> None:
+        """The server (one writer per slot: the person's HumanInput, under its lock)."""
+        a = self._a[slot]
+        a[0] += 1.0  # odd: being written
+        a[1] = math.nan if world is None else world
+        a[2] = math.nan if world is None else t0
+        a[3] += float(took_over)
+        a[4], a[5], a[6] = pose.x, pose.y, pose.yaw
+        if pose.right_hand is None:
+            a[7] = 0.0
+        else:
+            a[7] = 1.0
+            a[8:11] = pose.right_hand
+        a[0] += 1.0  # even: done
+
+    def read(self, slot: int) -> tuple[float, float, float, HumanPose]:
+        """(world, t0, takeovers, snapshot) of a slot: the control process. A writer that stays
+        inside for more than a millisecond (the server stopped mid-write) gets the last whole read."""
+        a = self._a[slot]
+        end = None
+        while True:
+            s = a[0]
+            if s % 2.0 == 0.0:
+                v = a.copy()
+                if a[0] == s:
+                    break
+            end = end or time.perf_counter() + 1e-3
+            if time.perf_counter() > end:
+                return self._last[slot]
+        hand = v[8:11].copy() if v[7] else None
+        got = (v[1], v[2], v[3], HumanPose(float(v[4]), float(v[5]), float(v[6]), hand))
+        self._last[slot] = got
+        return got
+
+
+class BoardPeople:
+    """The people as the control process sees them: the poses on the board, and the scenario
+    paths they follow computed here at the tick's own time (as HumanInput.pose_at does in the
+    server). `follow` starts the paths at a swap, before the server has written the new cell to
+    the board; from then the board says who still follows (a drag or a reset stops them)."""
+
+    def __init__(self, board: PoseBoard):
+        self.board = board
+        self._world = -1.0                 # the cell whose scenario `_tracks` are
+        self._tracks: list = []
+        self._bridge: list = [None] * len(board._a)  # (t0, takeovers then) until the board says it plays
+
+    def set_clock(self, clock) -> None:
+        pass  # (the tick passes its time)
+
+    def follow(self, scenario, t0: float, world: int) -> None:
+        """Everyone in `scenario` (cell generation `world`) follows its path from time t0 (s)."""
+        self._world = float(world)
+        self._tracks = [scenario_track(scenario, p) for p in range(scenario.people)]
+        for p in range(len(self._bridge)):
+            self._bridge[p] = (t0, self.board.read(p)[2]) if p < len(self._tracks) else None
+
+    def poses_at(self, t: float, n: int) -> list[HumanPose]:
+        out = []
+        for p in range(n):
+            world, t0, takeovers, pose = self.board.read(p)
+            bridge = self._bridge[p]
+            if world == self._world and math.isfinite(t0) and p < len(self._tracks):
+                self._bridge[p] = None
+                pose = pose_at(*self._tracks[p], t - t0)
+            elif bridge is not None and takeovers == bridge[1]:
+                pose = pose_at(*self._tracks[p], t - bridge[0])
+            else:
+                self._bridge[p] = None
+            out.append(pose)
+        return out
+
+    def tracking_lost(self, n: int) -> bool:
+        return False
+
+
+@dataclass(frozen=True)
+class LoopStatus:
+    """What the server shows of the control process's loop, sent with every message."""
+
+    seq: int
+    sim_k: int
+    paused: bool
+    state: str
+    error: str | None
+    overruns: int
+    missed: int
+    applied: Applied
+    guarded: int  # the people the running controller guards
+
+
+def _status(loop: ControlLoop) -> LoopStatus:
+    return LoopStatus(loop.seq, loop.sim_k, loop.paused, loop.state, loop.error, loop.overruns, loop.missed,
+                      loop.applied, loop.guarded)
+
+
+def _picklable(e: BaseException) -> BaseException:
+    try:
+        pickle.dumps(e)
+        return e
+    except Exception:  # noqa: BLE001
+        return RuntimeError(f"{type(e).__name__}: {e}")
+
+
+class _Terminated(Exception):
+    """SIGTERM to the control process alone."""
+
+
+def _terminated(*_) -> None:
+    raise _Terminated
+
+
+def _child(conn, raw, builder: ControllerBuilder, recipe: Recipe, task: str, tau: float, follow: bool) -> None:
+    """The control process: build, warm up, tick; a command thread (this one) and a sender."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # (Ctrl-C reaches the whole terminal group: the server decides)
+    out: queue.SimpleQueue = queue.SimpleQueue()
+
+    def send() -> None:
+        while (item := out.get()) is not None:
+            try:
+                conn.send(item)
+            except (OSError, ValueError):  # the server's end is gone
+                return
+
+    sender = threading.Thread(target=send, name="jssa-send", daemon=True)
+    sender.start()
+    people = BoardPeople(PoseBoard(raw))
+    try:
+        builder.warm_up(recipe)
+        loop = ControlLoop(builder.build(recipe), people, tau=tau, world=0, task=task, builder=builder)
+    except Exception as e:  # noqa: BLE001 - the server says why it cannot start
+        out.put(("failed", f"{type(e).__name__}: {e}"))
+        out.put(None)
+        sender.join(5.0)
+        return
+    if follow:
+        people.follow(recipe.scenario, 0.0, 0)
+    loop.sink = lambda item: out.put(("tick" if isinstance(item, TickRecord) else "fault", item, _status(loop)))
+    signal.signal(signal.SIGTERM, _terminated)  # (killed alone: stop as when the server is gone)
+    out.put(("ready", _status(loop)))
+
+    def reply(i: int):
+        def done(f: Future) -> None:
+            e = f.exception()
+            out.put(("reply", i, None if e else f.result(), None if e is None else _picklable(e), _status(loop)))
+        return done
+
+    started = False
+    timeout = STOP_TIME_LIMIT + 1.0
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError, _Terminated):  # the server is gone: the arm to rest, then end
+            break
+        kind = msg[0]
+        if kind == "start":
+            loop.start()
+            started = True
+        elif kind == "stop":
+            timeout = msg[1]
+            break
+        elif kind == "submit":
+            loop.submit(msg[2]).add_done_callback(reply(msg[1]))
+        elif kind == "hand_over":
+            loop.hand_over(msg[2]).add_done_callback(reply(msg[1]))
+        elif kind == "play":
+            r, world = msg[2], msg[3]
+            loop.play(r, world, lambda t0: people.follow(r.scenario, t0, world)).add_done_callback(reply(msg[1]))
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    if started:
+        loop.stop(timeout)
+    out.put(("stopped", _status(loop)))
+    out.put(None)
+    sender.join(5.0)
+
+
+class ProcessLoop:
+    """The server's handle on the control loop in its own process: ControlLoop's face (what
+    the GUI, the scene and the recordings read; the commands as futures), the work elsewhere.
+    Spawned at once; `wait_ready` returns when the child has warmed up and built its first
+    controller, `start` begins the ticks."""
+
+    def __init__(self, builder: ControllerBuilder, recipe: Recipe, people: People, sink: Callable[[object], None],
+                 task: str = "home", tau: float = TAU, follow: bool = False):
+        ctx = multiprocessing.get_context("spawn")  # (fork would copy the server's threads' locks)
+        self.tau = tau
+        self.people = people
+        self.sink = sink
+        self.board = PoseBoard.create(ctx)
+        people.attach(self.board)
+        people.set_clock(self.played_time)
+        self.latest: TickRecord | None = None
+        self._status: LoopStatus | None = None
+        self._failure: str | None = None
+        self._exit: str | None = None  # why the control process is gone, when it went by itself
+        self._stopping = False
+        self._futures: dict[int, tuple[Future, Callable | None]] = {}
+        self._ids = itertools.count()
+        self._send_lock = threading.Lock()
+        self._ready = threading.Event()
+        self._gone = threading.Event()
+        self._period = np.full(WINDOW, np.nan)
+        self._lateness = np.full(WINDOW, np.nan)
+        self._step = np.full(WINDOW, np.nan)
+        self._conn, child = ctx.Pipe()
+        self.process = ctx.Process(target=_child, args=(child, self.board.raw, builder, recipe, task, tau, follow),
+                                   name="jssa-control", daemon=True)
+        self.process.start()
+        child.close()
+        self._receiver = threading.Thread(target=self._receive, name="jssa-receive", daemon=True)
+        self._receiver.start()
+
+    # ---- lifecycle ---------------------------------------------------------------------------
+    def wait_ready(self, timeout: float = START_TIMEOUT) -> None:
+        """Until the control process is ready to tick (RuntimeError with its reason when it is
+        not: it failed, exited or did not answer within `timeout`)."""
+        if not self._ready.wait(timeout):
+            raise RuntimeError(f"the control process did not start within {timeout:g} s")
+        if self._status is None:
+            raise RuntimeError(f"the control process could not start: {self._failure or self._exit}")
+
+    def start(self) -> None:
+        self.wait_ready()
+        self._send(("start",))
+
+    def stop(self, timeout: float | None = 1.0) -> bool:
+        """Bring the arm to rest (the control process ticks at most STOP_TIME_LIMIT more) and end
+        the process. Returns whether it ended within `timeout` (None: as long as it takes)."""
+        self._stopping = True
+        if self.process.is_alive():
+            try:
+                self._send(("stop", STOP_TIME_LIMIT + 0.5))
+            except (OSError, ValueError):
+                pass
+        self.process.join(None if timeout is None else timeout + STOP_TIME_LIMIT + 2.0)
+        ended = not self.process.is_alive()
+        if not ended:
+            self.process.terminate()
+            self.process.join(2.0)
+        self._receiver.join(2.0)
+        self._conn.close()
+        return ended
+
+    @property
+    def alive(self) -> bool:
+        return not self._gone.is_set() and self.process.is_alive()
+
+    # ---- what the others read ----------------------------------------------------------------
+    @property
+    def applied(self) -> Applied:
+        self.wait_ready()
+        return self._status.applied
+
+    @property
+    def paused(self) -> bool:
+        return self._status is not None and self._status.paused
+
+    @property
+    def error(self) -> str | None:
+        return self._exit or (self._status.error if self._status else None)
+
+    @property
+    def state(self) -> str:
+        if self._exit is not None:
+            return f"stopped: {self._exit}"
+        if self._gone.is_set():
+            return "stopped"
+        return self._status.state if self._status else "starting"
+
+    @property
+    def guarded(self) -> int:
+        """How many people the running controller guards."""
+        return self._status.guarded if self._status else 0
+
+    @property
+    def seq(self) -> int:
+        return self._status.seq if self._status else 0
+
+    def played_time(self) -> float:
+        """Simulated time of the last tick stepped (s): where the server's readers see a playing person."""
+        return ((self._status.sim_k if self._status else 0) - 1) * self.tau
+
+    def stats(self) -> LoopStats:
+        st = self._status
+        return loop_stats(self._period.copy(), self._lateness.copy(), self._step.copy(), self.seq,
+                          st.overruns if st else 0, st.missed if st else 0, self.state, self.error)
+
+    # ---- commands (any thread; futures) ------------------------------------------------------
+    def submit(self, command: Callable[[ControlLoop], object]) -> Future:
+        """Run a command (app.control: SetSafety, SetTask, SetPaused, Reset) on the control
+        thread before its next tick."""
+        return self._request("submit", command)
+
+    def hand_over(self, recipe: Recipe, on_swap: Callable[[], None] | None = None) -> Future:
+        """ControlLoop.hand_over in the control process; `on_swap()` runs here once it swapped."""
+        return self._request("hand_over", recipe, then=None if on_swap is None else (lambda _: on_swap()))
+
+    def play(self, recipe: Recipe, world: int, on_swap: Callable[[float], None] | None = None) -> Future:
+        """ControlLoop.play in the control process (its people follow the paths from the first
+        tick of the new cell); `on_swap(t0)` runs here once it swapped. The future gets t0."""
+        def then(t0: float) -> float:
+            if on_swap is not None:
+                on_swap(t0)
+            return t0
+        return self._request("play", recipe, world, then=then)
+
+    def _request(self, kind: str, *args, then: Callable | None = None) -> Future:
+        fut: Future = Future()
+        if not self.alive or self._stopping:
+            fut.set_exception(RuntimeError("the control loop is not running"))
+            return fut
+        i = next(self._ids)
+        self._futures[i] = (fut, then)
+        try:
+            self._send((kind, i, *args))
+        except (OSError, ValueError) as e:
+            self._futures.pop(i, None)
+            fut.set_exception(RuntimeError(f"the control process is gone ({e})"))
+        return fut
+
+    def _send(self, msg: tuple) -> None:
+        with self._send_lock:
+            self._conn.send(msg)
+
+    # ---- the receiver thread -----------------------------------------------------------------
+    def _receive(self) -> None:
+        try:
+            while True:
+                try:
+                    msg = self._conn.recv()
+                except (EOFError, OSError):
+                    return
+                kind = msg[0]
+                if kind == "tick":
+                    rec: TickRecord = msg[1]
+                    self._status = msg[2]
+                    i = rec.seq % WINDOW
+                    self._period[i], self._lateness[i], self._step[i] = rec.period, rec.lateness, rec.step
+                    self.latest = rec
+                    self.sink(rec)
+                elif kind == "fault":
+                    self._status = msg[2]
+                    self.sink(msg[1])
+                elif kind == "reply":
+                    _, i, value, error, self._status = msg
+                    self._resolve(i, value, error)
+                elif kind in ("ready", "stopped"):
+                    self._status = msg[1]
+                    self._ready.set()
+                elif kind == "failed":
+                    self._failure = msg[1]
+                    self._ready.set()
+        finally:
+            self._ended()
+
+    def _resolve(self, i: int, value, error: BaseException | None) -> None:
+        fut, then = self._futures.pop(i, (None, None))
+        if fut is None:
+            return
+        if error is not None:
+            fut.set_exception(error)
+            return
+        try:
+            fut.set_result(value if then is None else then(value))
+        except Exception as e:  # noqa: BLE001 - handed to the caller
+            fut.set_exception(e)
+
+    def _ended(self) -> None:
+        """The pipe closed: the control process ended (asked to, or by itself)."""
+        self.process.join(1.0)
+        if not self._stopping:
+            code = self.process.exitcode
+            self._exit = (f"the control process exited (code {code})" if code is not None
+                          else "the control process stopped answering")
+            self.sink(FaultEvent(self.seq, self._exit, ""))
+        self._gone.set()
+        self._ready.set()
+        for fut, _ in list(self._futures.values()):
+            if not fut.done():
+                fut.set_exception(RuntimeError("the control loop has stopped"))
+        self._futures.clear()
