@@ -328,7 +328,8 @@ class ProcessLoop:
 
     @property
     def error(self) -> str | None:
-        return self._exit or (self._status.error if self._status else None)
+        """The last tick's fault (the process's own end is in `state`)."""
+        return self._status.error if self._status else None
 
     @property
     def state(self) -> str:

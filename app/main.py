@@ -302,6 +302,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.stream_motion is not None:
         lines.append(f"jssa-demo: the arm of the Stream Motion controller at {args.stream_motion}: the control loop "
                      f"runs on its clock (first status: joints {_deg(app.loop.link.q0)} deg)")
+    if app.in_process:
+        lines.append(f"jssa-demo: the control loop runs in a process of its own (pid {app.loop.process.pid}; "
+                     "--loop thread runs it in this one)")
     if app.viewer_url:
         lines.append(f"jssa-demo: rerun web viewer: {app.viewer_url}")
         lines.append(f"jssa-demo:   (rerun-sdk serves the viewer's static page on all interfaces; the data "

@@ -1142,3 +1142,73 @@ def test_recording_on_disk_lags_at_most_a_second_even_after_a_kill(tmp_path):
                 f"{copy.name}: the newest tick on disk is {ticks[-1]}, the panel already showed {shown}")
             print(f"{copy.name}: {ticks.size} ticks on disk, panel showed {shown}")
         assert list(tmp_path.glob("*.toml")) == []  # killed: the replay file is written only at a clean stop
+
+
+# ---- the control loop in a process of its own (the default) ---------------------------------
+def _control_pid(demo: Demo) -> int:
+    line = next(line for line in demo.lines if "control loop runs in a process of its own" in line)
+    return int(re.search(r"pid (\d+)", line).group(1))
+
+
+def _gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "Z"  # (a zombie has ended: its parent reaps it)
+    except OSError:
+        return True
+
+
+def test_killing_the_server_ends_its_control_process():
+    """SIGKILL leaves the server no time to stop anything: the control process sees the pipe
+    close, brings the arm to rest (as at a stop) and exits by itself, leaving no orphan."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        demo = Demo(Path(tmp), "--no-rerun").start()
+        try:
+            pid = _control_pid(demo)
+            assert pid != demo.proc.pid and not _gone(pid)
+            demo.proc.send_signal(signal.SIGKILL)
+            demo.proc.wait(10)
+            end = time.monotonic() + 20
+            while not _gone(pid) and time.monotonic() < end:
+                time.sleep(0.05)
+            assert _gone(pid), "the control process outlived its server"
+        finally:
+            demo.stop()
+
+
+def test_a_dead_control_process_is_shown_refuses_commands_and_the_server_stops_cleanly(tmp_path):
+    """The control process killed: the server keeps serving, the status panel says the loop
+    stopped and why, a GUI change is refused with that reason, and SIGTERM still ends the server
+    with exit code 0 and the recording closed and readable."""
+    demo = Demo(tmp_path, "--record", "--no-rerun").start()
+    try:
+        pid = _control_pid(demo)
+
+        async def session():
+            c = await client(demo)
+            await c.wait_for(lambda: c.number("ticks") > 100, 20)
+            os.kill(pid, signal.SIGKILL)
+            state = await c.wait_for(lambda: "control process exited" in c.status()["loop"] and c.status()["loop"], 10)
+            assert "code -9" in state
+            ticks = c.number("ticks")
+            await c.set_value("lambda1", 2.5)
+            msg = await c.wait_for(lambda: c.markdown_containing("refused:"), 5)
+            assert "not running" in msg[0]
+            assert c.number("ticks") == ticks  # (nothing ticks any more)
+            await c.close()
+
+        run(session())
+        demo.proc.send_signal(signal.SIGTERM)
+        demo.proc.wait(timeout=10.0)
+        end = time.monotonic() + 5
+        while "recording saved" not in demo.output and time.monotonic() < end:
+            time.sleep(0.05)
+    finally:
+        demo.stop()
+    assert demo.proc.returncode == 0, demo.output
+    assert "control process exited (code -9)" in demo.output  # said on the console too
+    rrd = next(tmp_path.glob("*.rrd"))
+    ticks, _ = read_scalars(rrd)["/plots/distance"]
+    assert len(ticks) > 100
