@@ -124,9 +124,16 @@ class HumanInput:
     def _publish(self, took_over: bool = False) -> None:
         """The snapshot, and what plays, to the board (call with the lock held); `took_over`:
         a client's move or a reset replaced what played."""
-        if self._board is not None:
-            self._board.write(self._slot, self._pose, self._world if self._scenario is not None else None,
-                              self._scenario_t0, took_over)
+        if self._board is None:
+            return
+        fit_time = None  # (s, the tracker's clock: time.monotonic) when the person is tracked
+        pose = self._pose
+        if self._tracker is not None:
+            fit = self._tracker.latest(self._track_id)
+            fit_time = -math.inf if fit is None else fit.time
+            pose = pose if fit is None else fit.pose
+        self._board.write(self._slot, pose, self._world if self._scenario is not None else None,
+                          self._scenario_t0, took_over, fit_time)
 
     def track(self, tracker, person_id: int) -> None:
         """From now on the person is where `tracker`'s latest fit of `person_id` says (the
@@ -134,6 +141,13 @@ class HumanInput:
         with self._lock:
             self._tracker, self._track_id = tracker, person_id
             self._scenario = None
+            self._publish()
+
+    def publish_fit(self) -> None:
+        """A tracked person's latest fit to the board (the tracker's thread, after each frame it took)."""
+        with self._lock:
+            if self._tracker is not None:
+                self._publish()
 
     @property
     def tracked(self) -> bool:

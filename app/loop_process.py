@@ -45,7 +45,9 @@ from .control import (STOP_TIME_LIMIT, WINDOW, Applied, ControlLoop, ControllerB
 from .inputs import MAX_PEOPLE, People, scenario_track
 
 SLOT = 12
-"""Floats per person on the board: seq, world, t0, takeovers, x, y, yaw, has hand, hand x, y, z, (spare)."""
+"""Floats per person on the board: seq, world, t0, takeovers, x, y, yaw, has hand, hand x, y, z,
+and the time of a tracked person's latest fit (time.monotonic s; -inf before the first, NaN for
+a person the tracker does not drive)."""
 
 START_TIMEOUT = 180.0
 """Longest the server waits for the control process to load the kernels and build its first
@@ -63,13 +65,17 @@ class PoseBoard:
     def __init__(self, raw):
         self.raw = raw  # a multiprocessing RawArray("d", people * SLOT), handed to the child at spawn
         self._a = np.frombuffer(raw, dtype=float).reshape(-1, SLOT)
-        self._last: list[tuple] = [(0.0, math.nan, math.nan, 0.0, HumanPose(0.0, 0.0, 0.0))] * len(self._a)
+        self._last: list[tuple] = [(math.nan, math.nan, 0.0, HumanPose(0.0, 0.0, 0.0), math.nan)] * len(self._a)
 
     @classmethod
     def create(cls, ctx, people: int = MAX_PEOPLE) -> "PoseBoard":
-        return cls(ctx.RawArray("d", people * SLOT))
+        """An empty board: nobody follows a path or is tracked."""
+        board = cls(ctx.RawArray("d", people * SLOT))
+        board._a[:, [1, 2, 11]] = math.nan
+        return board
 
-    def write(self, slot: int, pose: HumanPose, world: int | None, t0: float, took_over: bool) -> None:
+    def write(self, slot: int, pose: HumanPose, world: int | None, t0: float, took_over: bool,
+              fit_time: float | None = None) -> None:
         """The server (one writer per slot: the person's HumanInput, under its lock)."""
         a = self._a[slot]
         a[0] += 1.0  # odd: being written
@@ -82,11 +88,19 @@ class PoseBoard:
         else:
             a[7] = 1.0
             a[8:11] = pose.right_hand
+        a[11] = math.nan if fit_time is None else fit_time
         a[0] += 1.0  # even: done
 
     def read(self, slot: int) -> tuple[float, float, float, HumanPose]:
         """(world, t0, takeovers, snapshot) of a slot: the control process. A writer that stays
         inside for more than a millisecond (the server stopped mid-write) gets the last whole read."""
+        return self._read(slot)[:4]
+
+    def fit_time(self, slot: int) -> float:
+        """When the tracker last placed the person of `slot` (time.monotonic s; -inf: never; NaN: not tracked)."""
+        return self._read(slot)[4]
+
+    def _read(self, slot: int) -> tuple:
         a = self._a[slot]
         end = None
         while True:
@@ -99,7 +113,7 @@ class PoseBoard:
             if time.perf_counter() > end:
                 return self._last[slot]
         hand = v[8:11].copy() if v[7] else None
-        got = (v[1], v[2], v[3], HumanPose(float(v[4]), float(v[5]), float(v[6]), hand))
+        got = (v[1], v[2], v[3], HumanPose(float(v[4]), float(v[5]), float(v[6]), hand), v[11])
         self._last[slot] = got
         return got
 
@@ -110,8 +124,9 @@ class BoardPeople:
     server). `follow` starts the paths at a swap, before the server has written the new cell to
     the board; from then the board says who still follows (a drag or a reset stops them)."""
 
-    def __init__(self, board: PoseBoard):
+    def __init__(self, board: PoseBoard, tracking_timeout: float = math.inf):
         self.board = board
+        self.tracking_timeout = tracking_timeout  # s without a fit of a tracked person: lost
         self._world = -1.0                 # the cell whose scenario `_tracks` are
         self._tracks: list = []
         self._bridge: list = [None] * len(board._a)  # (t0, takeovers then) until the board says it plays
@@ -142,7 +157,10 @@ class BoardPeople:
         return out
 
     def tracking_lost(self, n: int) -> bool:
-        return False
+        """Whether the tracker has not placed one of the first n people within its timeout (as
+        FrameTracker.lost, on the same clock)."""
+        now = time.monotonic()
+        return any(now - self.board.fit_time(p) > self.tracking_timeout for p in range(n))
 
 
 @dataclass(frozen=True)
@@ -181,7 +199,8 @@ def _terminated(*_) -> None:
     raise _Terminated
 
 
-def _child(conn, raw, builder: ControllerBuilder, recipe: Recipe, task: str, tau: float, follow: bool) -> None:
+def _child(conn, raw, builder: ControllerBuilder, recipe: Recipe, task: str, tau: float, follow: bool,
+           tracking_timeout: float) -> None:
     """The control process: build, warm up, tick; a command thread (this one) and a sender."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # (Ctrl-C reaches the whole terminal group: the server decides)
     out: queue.SimpleQueue = queue.SimpleQueue()
@@ -195,7 +214,7 @@ def _child(conn, raw, builder: ControllerBuilder, recipe: Recipe, task: str, tau
 
     sender = threading.Thread(target=send, name="jssa-send", daemon=True)
     sender.start()
-    people = BoardPeople(PoseBoard(raw))
+    people = BoardPeople(PoseBoard(raw), tracking_timeout)
     try:
         builder.warm_up(recipe)
         loop = ControlLoop(builder.build(recipe), people, tau=tau, world=0, task=task, builder=builder)
@@ -252,7 +271,7 @@ class ProcessLoop:
     controller, `start` begins the ticks."""
 
     def __init__(self, builder: ControllerBuilder, recipe: Recipe, people: People, sink: Callable[[object], None],
-                 task: str = "home", tau: float = TAU, follow: bool = False):
+                 task: str = "home", tau: float = TAU, follow: bool = False, tracking_timeout: float = math.inf):
         ctx = multiprocessing.get_context("spawn")  # (fork would copy the server's threads' locks)
         self.tau = tau
         self.people = people
@@ -274,7 +293,8 @@ class ProcessLoop:
         self._lateness = np.full(WINDOW, np.nan)
         self._step = np.full(WINDOW, np.nan)
         self._conn, child = ctx.Pipe()
-        self.process = ctx.Process(target=_child, args=(child, self.board.raw, builder, recipe, task, tau, follow),
+        self.process = ctx.Process(target=_child,
+                                   args=(child, self.board.raw, builder, recipe, task, tau, follow, tracking_timeout),
                                    name="jssa-control", daemon=True)
         self.process.start()
         child.close()

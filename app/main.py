@@ -98,8 +98,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(the same commands)")
     p.add_argument("--loop", choices=("process", "thread"), default=None,
                    help="the 125 Hz control loop in a process of its own (default: out of the web server's "
-                        "interpreter lock) or a thread of the server's (the default with --stream-motion and "
-                        "--human-udp, which the process does not take yet)")
+                        "interpreter lock) or a thread of the server's (the default with --stream-motion, "
+                        "which the process does not drive yet)")
     p.add_argument("--stream-lookahead", type=int, default=2, metavar="N",
                    help="with --stream-motion: ticks computed ahead of the controller's last status (default 2; "
                         "a tracker's pose reaches the arm up to N cycles later)")
@@ -266,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
                         constraints=args.constraints, paper=args.paper, human_udp=args.human_udp,
                         human_timeout=args.human_timeout, stream_motion=args.stream_motion,
                         stream_lookahead=args.stream_lookahead, backend=args.backend,
-                        loop=args.loop or ("thread" if args.stream_motion or args.human_udp is not None else "process"))
+                        loop=args.loop or ("thread" if args.stream_motion else "process"))
     stop = threading.Event()
 
     def on_signal(signum, frame):

@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import ipaddress
+import math
 import socket
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -103,9 +104,9 @@ class DemoApp:
             raise InvalidParameter(f"unknown algorithm {cfg.algorithm!r} (choose one of {', '.join(ALGORITHMS)})")
         if cfg.loop not in ("process", "thread"):
             raise InvalidParameter(f"unknown control loop {cfg.loop!r} (choose process or thread)")
-        if cfg.loop == "process" and (cfg.stream_motion or cfg.human_udp is not None):
-            raise InvalidParameter("the control loop in a process of its own takes neither --stream-motion nor "
-                                   "--human-udp yet: run it as a thread (--loop thread)")
+        if cfg.loop == "process" and cfg.stream_motion:
+            raise InvalidParameter("the control loop in a process of its own does not drive a Stream Motion "
+                                   "controller yet: run it as a thread (--loop thread)")
         self.robot_spec = RobotSpec(cfg.robot, cfg.capsules, cfg.limits)
         self.robot = self.robot_spec.load()  # for display and rerun; each controller has its own
         scenario = load_cell(cfg.scenario, self.robot_spec, self.robot) if cfg.scenario else default_scenario()
@@ -157,12 +158,13 @@ class DemoApp:
                                    cfg.recordings_dir)
         if self.receiver is not None:  # a recording also writes the HumanFrames taken (jssa.human_record)
             self.publisher.frame_recorder = FrameRecorder()
-            self.receiver.on_taken = self.publisher.frame_recorder.write
+            self.receiver.on_taken = self._on_frame
         if self.in_process:  # (its warm-up and first controller are built there, while this process serves)
             from .loop_process import ProcessLoop
 
             self.loop = ProcessLoop(self.builder, Recipe(scenario, algorithm, params, mode), self.people,
-                                    self.publisher.put, task=scenario.task, follow=bool(cfg.scenario))
+                                    self.publisher.put, task=scenario.task, follow=bool(cfg.scenario),
+                                    tracking_timeout=cfg.human_timeout if self.receiver is not None else math.inf)
         elif cfg.stream_motion is None:
             self.loop = ControlLoop(self._build(scenario, algorithm, params, mode), self.people, self.publisher.put,
                                     world=0, task=scenario.task, builder=self.builder)
@@ -197,6 +199,12 @@ class DemoApp:
             fut = self.publisher.start_recording(self._recording_info())
             path = fut.result(5.0)
             self.gui.show_recording(True, f"recording to `{path}`")
+
+    def _on_frame(self, data: bytes, t_ns: int, frame: int) -> None:
+        """A HumanFrame the tracker took (its thread): into the recording, the fits to the board."""
+        self.publisher.frame_recorder.write(data, t_ns, frame)
+        for human in self.people:
+            human.publish_fit()
 
     def _new_input(self, pose, index: int) -> HumanInput:
         """Person `index` (0: person 1) standing at `pose`; with --human-udp driven by the

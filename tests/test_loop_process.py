@@ -116,6 +116,31 @@ def test_at_a_swap_the_new_paths_start_before_the_server_writes_the_new_cell():
     assert (p.x, p.y) == (here.x, here.y + 0.05)
 
 
+def test_a_tracked_person_reaches_the_control_process_and_is_lost_there_after_the_timeout():
+    """--human-udp: each frame the tracker takes puts its fit on the board; the control process
+    holds it, and says tracking is lost once no frame placed the person for the timeout (the
+    tracker's own clock, time.monotonic, is the same in both processes)."""
+    from jssa.human_frame import FrameTracker, encode_frame, pose_keypoints
+
+    shape = HumanShape()
+    tracker = FrameTracker(shape, timeout=0.2)
+    board = PoseBoard.create(multiprocessing.get_context("spawn"))
+    human = HumanInput(shape, HumanPose(3.0, 0.0, 0.0))
+    human.track(tracker, 1)
+    People([human]).attach(board)
+    seen = BoardPeople(board, tracking_timeout=0.2)
+    assert seen.tracking_lost(1)  # no fit yet
+    tracker.feed(encode_frame(0.0, 1, {1: pose_keypoints(HumanPose(1.8, 0.4, math.pi), shape)}))
+    human.publish_fit()
+    assert not seen.tracking_lost(1)
+    p = seen.poses_at(0.0, 1)[0]
+    assert (p.x, p.y) == pytest.approx((1.8, 0.4), abs=1e-6)
+    wait_until("the timeout to pass", lambda: seen.tracking_lost(1), 5)
+    assert BoardPeople(board, tracking_timeout=0.2).tracking_lost(1) == tracker.lost(1)
+    untracked = BoardPeople(PoseBoard.create(multiprocessing.get_context("spawn")), tracking_timeout=0.2)
+    assert not untracked.tracking_lost(2)  # nobody tracked: never lost
+
+
 def test_the_server_steers_a_spawned_control_process_and_sees_it_die():
     """A real control process: its ticks come back with the pose the board gave it, a command is
     applied before its future resolves, a hand-over to two people swaps at rest, pausing stops
