@@ -399,9 +399,8 @@ def status_markdown(app: "DemoApp") -> str:
         ("overruns / missed", f"{st.overruns} / {st.missed}"),
         ("loop", st.state + (f": {st.error}" if st.error else "")),
     ]
-    link_text = getattr(app.loop, "link_text", None)
-    if link_text is not None:  # --stream-motion: the link to the controller
-        rows.append(("stream motion", link_text()))
+    if app.streaming:  # --stream-motion: the link to the controller
+        rows.append(("stream motion", app.loop.link_text()))
     for i, human in enumerate(people):
         pose, n = human.pose(), "" if i == 0 else f" {i + 1}"
         rows += [(f"human{n}", _pose_text(pose, human.playing, _tracking(human))), (f"hand{n}", _hand_text(pose))]

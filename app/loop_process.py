@@ -43,6 +43,11 @@ from jssa.scenario import pose_at
 from .control import (STOP_TIME_LIMIT, WINDOW, Applied, ControlLoop, ControllerBuilder, FaultEvent, LoopStats, Recipe,
                       TickRecord, loop_stats)
 from .inputs import MAX_PEOPLE, People, scenario_track
+from .stream_link import StreamControlLoop
+
+HEARTBEAT = 0.1
+"""Longest the control process stays silent (s): a loop that makes no ticks (paused, or holding
+for a Stream Motion controller's status) still sends its state this often."""
 
 SLOT = 12
 """Floats per person on the board: seq, world, t0, takeovers, x, y, yaw, has hand, hand x, y, z,
@@ -176,11 +181,17 @@ class LoopStatus:
     missed: int
     applied: Applied
     guarded: int  # the people the running controller guards
+    link: str | None = None            # --stream-motion: the link's status row
+    reported_q: np.ndarray | None = None  # the joints the controller reported last (rad)
+    q0: np.ndarray | None = None       # the joints of its first status (rad)
+    running: bool = False              # the loop's thread is ticking (a Stream Motion session can end by itself)
 
 
 def _status(loop: ControlLoop) -> LoopStatus:
+    stream = isinstance(loop, StreamControlLoop)
     return LoopStatus(loop.seq, loop.sim_k, loop.paused, loop.state, loop.error, loop.overruns, loop.missed,
-                      loop.applied, loop.guarded)
+                      loop.applied, loop.guarded, loop.link_text() if stream else None,
+                      loop.reported_q if stream else None, loop.q0 if stream else None, loop.alive)
 
 
 def _picklable(e: BaseException) -> BaseException:
@@ -200,13 +211,24 @@ def _terminated(*_) -> None:
 
 
 def _child(conn, raw, builder: ControllerBuilder, recipe: Recipe, task: str, tau: float, follow: bool,
-           tracking_timeout: float) -> None:
-    """The control process: build, warm up, tick; a command thread (this one) and a sender."""
+           tracking_timeout: float, stream: tuple[str, int] | None) -> None:
+    """The control process: build, warm up, tick; a command thread (this one) and a sender.
+    `stream`: (HOST:PORT, lookahead) of a Stream Motion controller whose clock the loop runs on."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # (Ctrl-C reaches the whole terminal group: the server decides)
     out: queue.SimpleQueue = queue.SimpleQueue()
 
+    loop: ControlLoop | None = None
+
     def send() -> None:
-        while (item := out.get()) is not None:
+        while True:
+            try:
+                item = out.get(timeout=HEARTBEAT)
+            except queue.Empty:
+                if loop is None:
+                    continue
+                item = ("status", _status(loop))
+            if item is None:
+                return
             try:
                 conn.send(item)
             except (OSError, ValueError):  # the server's end is gone
@@ -217,9 +239,13 @@ def _child(conn, raw, builder: ControllerBuilder, recipe: Recipe, task: str, tau
     people = BoardPeople(PoseBoard(raw), tracking_timeout)
     try:
         builder.warm_up(recipe)
-        loop = ControlLoop(builder.build(recipe), people, tau=tau, world=0, task=task, builder=builder)
+        if stream is None:
+            loop = ControlLoop(builder.build(recipe), people, tau=tau, world=0, task=task, builder=builder)
+        else:
+            loop = StreamControlLoop(builder.build(recipe), people, stream[0], tau=tau, world=0, task=task,
+                                     give=builder.give, lookahead=stream[1], builder=builder)
     except Exception as e:  # noqa: BLE001 - the server says why it cannot start
-        out.put(("failed", f"{type(e).__name__}: {e}"))
+        out.put(("failed", _picklable(e)))
         out.put(None)
         sender.join(5.0)
         return
@@ -244,8 +270,12 @@ def _child(conn, raw, builder: ControllerBuilder, recipe: Recipe, task: str, tau
             break
         kind = msg[0]
         if kind == "start":
-            loop.start()
-            started = True
+            try:
+                loop.start()
+                started = True
+                out.put(("reply", msg[1], None, None, _status(loop)))
+            except Exception as e:  # noqa: BLE001 - the server says why (a controller that never answered)
+                out.put(("reply", msg[1], None, _picklable(e), _status(loop)))
         elif kind == "stop":
             timeout = msg[1]
             break
@@ -257,7 +287,7 @@ def _child(conn, raw, builder: ControllerBuilder, recipe: Recipe, task: str, tau
             r, world = msg[2], msg[3]
             loop.play(r, world, lambda t0: people.follow(r.scenario, t0, world)).add_done_callback(reply(msg[1]))
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    if started:
+    if started or stream is not None:  # (a Stream Motion loop that never started closes its socket)
         loop.stop(timeout)
     out.put(("stopped", _status(loop)))
     out.put(None)
@@ -271,7 +301,8 @@ class ProcessLoop:
     controller, `start` begins the ticks."""
 
     def __init__(self, builder: ControllerBuilder, recipe: Recipe, people: People, sink: Callable[[object], None],
-                 task: str = "home", tau: float = TAU, follow: bool = False, tracking_timeout: float = math.inf):
+                 task: str = "home", tau: float = TAU, follow: bool = False, tracking_timeout: float = math.inf,
+                 stream: tuple[str, int] | None = None):
         ctx = multiprocessing.get_context("spawn")  # (fork would copy the server's threads' locks)
         self.tau = tau
         self.people = people
@@ -284,6 +315,7 @@ class ProcessLoop:
         self._failure: str | None = None
         self._exit: str | None = None  # why the control process is gone, when it went by itself
         self._stopping = False
+        self._started = False
         self._futures: dict[int, tuple[Future, Callable | None]] = {}
         self._ids = itertools.count()
         self._send_lock = threading.Lock()
@@ -294,7 +326,8 @@ class ProcessLoop:
         self._step = np.full(WINDOW, np.nan)
         self._conn, child = ctx.Pipe()
         self.process = ctx.Process(target=_child,
-                                   args=(child, self.board.raw, builder, recipe, task, tau, follow, tracking_timeout),
+                                   args=(child, self.board.raw, builder, recipe, task, tau, follow, tracking_timeout,
+                                         stream),
                                    name="jssa-control", daemon=True)
         self.process.start()
         child.close()
@@ -307,20 +340,26 @@ class ProcessLoop:
         not: it failed, exited or did not answer within `timeout`)."""
         if not self._ready.wait(timeout):
             raise RuntimeError(f"the control process did not start within {timeout:g} s")
+        if isinstance(self._failure, BaseException):
+            raise self._failure  # (the library's own error: a bad --stream-motion host, ...)
         if self._status is None:
             raise RuntimeError(f"the control process could not start: {self._failure or self._exit}")
 
-    def start(self) -> None:
+    def start(self, timeout: float = 30.0) -> None:
+        """The first tick (with --stream-motion: the start packet, and the controller's first
+        status, or its StreamLinkError)."""
         self.wait_ready()
-        self._send(("start",))
+        self._request("start").result(timeout)
+        self._started = True
 
     def stop(self, timeout: float | None = 1.0) -> bool:
-        """Bring the arm to rest (the control process ticks at most STOP_TIME_LIMIT more) and end
-        the process. Returns whether it ended within `timeout` (None: as long as it takes)."""
+        """Bring the arm to rest (the control process ticks at most STOP_TIME_LIMIT more; with
+        --stream-motion, until rest and the stop packet) and end the process. Returns whether it
+        ended in time (`timeout` plus its own exit; None: as long as it takes)."""
         self._stopping = True
         if self.process.is_alive():
             try:
-                self._send(("stop", STOP_TIME_LIMIT + 0.5))
+                self._send(("stop", timeout))
             except (OSError, ValueError):
                 pass
         self.process.join(None if timeout is None else timeout + STOP_TIME_LIMIT + 2.0)
@@ -334,7 +373,11 @@ class ProcessLoop:
 
     @property
     def alive(self) -> bool:
-        return not self._gone.is_set() and self.process.is_alive()
+        """Whether the loop ticks (or, before `start`, could): its process is up and, once
+        started, its thread has not ended."""
+        if self._gone.is_set() or not self.process.is_alive():
+            return False
+        return not self._started or (self._status is not None and self._status.running)
 
     # ---- what the others read ----------------------------------------------------------------
     @property
@@ -358,6 +401,20 @@ class ProcessLoop:
         if self._gone.is_set():
             return "stopped"
         return self._status.state if self._status else "starting"
+
+    @property
+    def reported_q(self) -> np.ndarray | None:
+        """--stream-motion: the joints the controller reported last (rad)."""
+        return self._status.reported_q if self._status else None
+
+    @property
+    def q0(self) -> np.ndarray | None:
+        """--stream-motion: the joints of the controller's first status (rad)."""
+        return self._status.q0 if self._status else None
+
+    def link_text(self) -> str:
+        """--stream-motion: the link row of the status panel."""
+        return (self._status.link if self._status else None) or "-"
 
     @property
     def guarded(self) -> int:
@@ -398,7 +455,7 @@ class ProcessLoop:
 
     def _request(self, kind: str, *args, then: Callable | None = None) -> Future:
         fut: Future = Future()
-        if not self.alive or self._stopping:
+        if not self.process.is_alive() or self._gone.is_set() or self._stopping:
             fut.set_exception(RuntimeError("the control loop is not running"))
             return fut
         i = next(self._ids)
@@ -436,7 +493,7 @@ class ProcessLoop:
                 elif kind == "reply":
                     _, i, value, error, self._status = msg
                     self._resolve(i, value, error)
-                elif kind in ("ready", "stopped"):
+                elif kind in ("ready", "stopped", "status"):
                     self._status = msg[1]
                     self._ready.set()
                 elif kind == "failed":

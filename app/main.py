@@ -96,10 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=("compiled", "reference"), default="compiled",
                    help="the safety path of every filter: compiled (numba kernels, default) or the Python reference "
                         "(the same commands)")
-    p.add_argument("--loop", choices=("process", "thread"), default=None,
+    p.add_argument("--loop", choices=("process", "thread"), default="process",
                    help="the 125 Hz control loop in a process of its own (default: out of the web server's "
-                        "interpreter lock) or a thread of the server's (the default with --stream-motion, "
-                        "which the process does not drive yet)")
+                        "interpreter lock) or a thread of the server's")
     p.add_argument("--stream-lookahead", type=int, default=2, metavar="N",
                    help="with --stream-motion: ticks computed ahead of the controller's last status (default 2; "
                         "a tracker's pose reaches the arm up to N cycles later)")
@@ -266,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
                         constraints=args.constraints, paper=args.paper, human_udp=args.human_udp,
                         human_timeout=args.human_timeout, stream_motion=args.stream_motion,
                         stream_lookahead=args.stream_lookahead, backend=args.backend,
-                        loop=args.loop or ("thread" if args.stream_motion else "process"))
+                        loop=args.loop)
     stop = threading.Event()
 
     def on_signal(signum, frame):
@@ -301,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
                      f"(lost tracking after {args.human_timeout:g} s without a frame)")
     if args.stream_motion is not None:
         lines.append(f"jssa-demo: the arm of the Stream Motion controller at {args.stream_motion}: the control loop "
-                     f"runs on its clock (first status: joints {_deg(app.loop.link.q0)} deg)")
+                     f"runs on its clock (first status: joints {_deg(app.loop.q0)} deg)")
     if app.in_process:
         lines.append(f"jssa-demo: the control loop runs in a process of its own (pid {app.loop.process.pid}; "
                      "--loop thread runs it in this one)")

@@ -104,9 +104,6 @@ class DemoApp:
             raise InvalidParameter(f"unknown algorithm {cfg.algorithm!r} (choose one of {', '.join(ALGORITHMS)})")
         if cfg.loop not in ("process", "thread"):
             raise InvalidParameter(f"unknown control loop {cfg.loop!r} (choose process or thread)")
-        if cfg.loop == "process" and cfg.stream_motion:
-            raise InvalidParameter("the control loop in a process of its own does not drive a Stream Motion "
-                                   "controller yet: run it as a thread (--loop thread)")
         self.robot_spec = RobotSpec(cfg.robot, cfg.capsules, cfg.limits)
         self.robot = self.robot_spec.load()  # for display and rerun; each controller has its own
         scenario = load_cell(cfg.scenario, self.robot_spec, self.robot) if cfg.scenario else default_scenario()
@@ -164,7 +161,8 @@ class DemoApp:
 
             self.loop = ProcessLoop(self.builder, Recipe(scenario, algorithm, params, mode), self.people,
                                     self.publisher.put, task=scenario.task, follow=bool(cfg.scenario),
-                                    tracking_timeout=cfg.human_timeout if self.receiver is not None else math.inf)
+                                    tracking_timeout=cfg.human_timeout if self.receiver is not None else math.inf,
+                                    stream=(cfg.stream_motion, cfg.stream_lookahead) if self.streaming else None)
         elif cfg.stream_motion is None:
             self.loop = ControlLoop(self._build(scenario, algorithm, params, mode), self.people, self.publisher.put,
                                     world=0, task=scenario.task, builder=self.builder)

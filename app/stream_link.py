@@ -170,6 +170,11 @@ class StreamControlLoop(ControlLoop):
 
     # ---- what the GUI shows (any thread) -----------------------------------------------------
     @property
+    def q0(self) -> np.ndarray | None:
+        """The joints of the controller's first status (rad), once started."""
+        return self.link.q0
+
+    @property
     def reported_q(self) -> np.ndarray | None:
         """The joints the controller reported last (rad, URDF convention)."""
         return self.link.reported_q
