@@ -1,6 +1,7 @@
 """The interactive demo on a Stream Motion controller at the real 8 ms wall clock, over loopback.
 
-    .venv/bin/python benchmarks/cell_demo_wallclock.py [--walks 3] [--sessions 3] [--lookahead N] [--json PATH]
+    .venv/bin/python benchmarks/cell_demo_wallclock.py [--walks 3] [--sessions 3] [--lookahead N]
+                                                       [--loop process|thread] [--json PATH]
 
 The loopback test's cell (`tests/test_cell_loopback.py`): `jssa-fanuc-sim` (its console script),
 `jssa-demo --stream-motion ... --human-udp ...` running the pick-and-place waypoints, and `jssa
@@ -59,13 +60,13 @@ def start_sim(summary: Path):
     return proc, port[0], err
 
 
-def one_session(walks: int, lookahead: int) -> dict:
+def one_session(walks: int, lookahead: int, loop: str = "process") -> dict:
     work = Path(tempfile.mkdtemp(prefix="jssa-cell-demo-"))
     scenario = work / "walk.toml"
     scenario.write_text(textwrap.dedent(SCENARIO))
     sim, port, sim_log = start_sim(work / "summary.json")
     demo = Demo(work, "--no-rerun", "--human-udp", "0", "--stream-motion", f"127.0.0.1:{port}",
-                "--scenario", str(scenario), "--stream-lookahead", str(lookahead)).start(timeout=WAIT)
+                "--scenario", str(scenario), "--stream-lookahead", str(lookahead), "--loop", loop).start(timeout=WAIT)
     fig: dict = {}
     t0 = time.monotonic()
     try:
@@ -107,12 +108,14 @@ def main(argv=None) -> int:
     ap.add_argument("--walks", type=int, default=3, help="walks of the person (6 s each) per session")
     ap.add_argument("--sessions", type=int, default=3)
     ap.add_argument("--lookahead", type=int, default=2, help="the demo's --stream-lookahead (ticks computed ahead)")
+    ap.add_argument("--loop", choices=("process", "thread"), default="process",
+                    help="where the demo runs its control loop (jssa-demo --loop; default process)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     load0 = Path("/proc/loadavg").read_text().split()[:3]
     runs = []
     for i in range(args.sessions):
-        r = one_session(args.walks, args.lookahead)
+        r = one_session(args.walks, args.lookahead, args.loop)
         runs.append(r)
         print(f"session {i + 1}: {r['cycles']} cycles, {r['missed_cycles']} missed ({r['missed_pct']} %), "
               f"{len(r['alarms'])} alarms, ended: {r['end']}; {r['demo_link']}; min distance {r['min_distance_m']} m, "
@@ -120,7 +123,7 @@ def main(argv=None) -> int:
         for a in r["alarms"]:
             print(f"  alarm {a}")
     res = {"load_average_before": load0, "load_average_after": Path("/proc/loadavg").read_text().split()[:3],
-           "walks": args.walks, "lookahead": args.lookahead, "runs": runs}
+           "walks": args.walks, "lookahead": args.lookahead, "loop": args.loop, "runs": runs}
     print(f"load average {' '.join(res['load_average_before'])} before, {' '.join(res['load_average_after'])} after")
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1))
