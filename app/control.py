@@ -11,9 +11,10 @@ Deadlines are k * tau from the start (no drift). When the thread wakes more than
 An exception inside a tick brings the arm to a jerk-bounded stop (`Controller.stop`, then a task
 that never plans) and keeps the loop alive; the error is kept for the GUI and passed to the sink.
 `reset` clears it, and the safety counts every TickRecord carries (`SafetyCounts`). Commands from
-the GUI (`submit`) run on this thread between two ticks, so the controller is only ever touched by
-this thread, and `applied` (the settings the running controller applies, in every TickRecord)
-is the only copy of the settings the other threads read. `swap_at_rest` changes the controller
+the GUI (`submit`: plain data, `SetSafety`, `SetTask`, `SetPaused`, `Reset`, so they can go to a
+loop in another process, app.loop_process) run on this thread between two ticks, so the
+controller is only ever touched by this thread, and `applied` (the settings the running
+controller applies, in every TickRecord) is the only copy of the settings the other threads read. `swap_at_rest` changes the controller
 while the arm moves (another number of people): the running one brings the arm to a bounded-jerk
 stop, still filtering, and the new one takes over from rest at that posture with the same task.
 """
@@ -35,7 +36,6 @@ from jssa.controller import HUMAN_CAUSED, ROBOT_CAUSED, Controller, Tick
 from jssa.dynamics import TAU
 from jssa.human import HumanPose
 from jssa.safety import IndexParams
-
 from jssa.scenario import Scenario
 from jssa.tasks import HoldTask, WaypointTask, at_rest
 
@@ -243,16 +243,13 @@ class Reset:
         loop.set_paused(False)
 
 
-def _chain(source: Future, target: Future, then: Callable[[object], object] | None = None) -> None:
-    """target gets source's outcome (passed through `then` when it succeeded)."""
+def _chain(source: Future, target: Future) -> None:
+    """target gets source's outcome."""
     def done(f: Future) -> None:
         if f.exception() is not None:
             target.set_exception(f.exception())
-            return
-        try:
-            target.set_result(f.result() if then is None else then(f.result()))
-        except Exception as e:  # noqa: BLE001 - handed to the caller
-            target.set_exception(e)
+        else:
+            target.set_result(f.result())
 
     source.add_done_callback(done)
 

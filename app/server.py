@@ -1,14 +1,16 @@
 """The demo server: a thin shell of threads around the `jssa` library.
 
     GUI / gizmo callbacks (viser event loop) --> People (a HumanInput snapshot per person), commands
-    control thread (app.control, 125 Hz) ------> Controller.step([HumanPose, ...]) -> TickRecord
+    control loop (app.control, 125 Hz) --------> Controller.step([HumanPose, ...]) -> TickRecord
+      (in a process of its own by default: app.loop_process; the poses on a shared-memory board)
         latest TickRecord --> scene thread (app.scene, 30 Hz) --> browsers
         queue ------------> rerun publisher thread (app.streaming) --> live viewer, .rrd
 
 The server adds no algorithm: all control is `jssa.controller.Controller`. The arm is the FANUC
 or any serial arm from a URDF (`RobotSpec`, loaded by the library as `jssa run --robot` does); a
-controller is built for the number of people in the cell, and adding or removing a person hands
-the arm over to a controller for the new number (`ControlLoop.swap_at_rest`).
+controller is built for the number of people in the cell (from a `Recipe`, by the loop's
+`ControllerBuilder`), and adding or removing a person hands the arm over to a controller for the
+new number (`ControlLoop.hand_over`).
 """
 
 from __future__ import annotations
