@@ -28,6 +28,7 @@ import multiprocessing
 import pickle
 import queue
 import signal
+import sys
 import threading
 import time
 from concurrent.futures import Future
@@ -215,6 +216,7 @@ def _child(conn, raw, builder: ControllerBuilder, recipe: Recipe, task: str, tau
     """The control process: build, warm up, tick; a command thread (this one) and a sender.
     `stream`: (HOST:PORT, lookahead) of a Stream Motion controller whose clock the loop runs on."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # (Ctrl-C reaches the whole terminal group: the server decides)
+    sys.setswitchinterval(0.0005)  # the control thread gets the interpreter back from the sender within 0.5 ms
     out: queue.SimpleQueue = queue.SimpleQueue()
 
     loop: ControlLoop | None = None

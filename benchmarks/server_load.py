@@ -198,7 +198,7 @@ def control_process(pid: int) -> int | None:
     for c in children:
         try:
             with open(f"/proc/{c}/cmdline", "rb") as f:
-                if b"multiprocessing" in f.read():
+                if b"spawn_main" in f.read():  # (not multiprocessing's resource tracker)
                     return c
         except OSError:
             pass
