@@ -100,13 +100,14 @@ class PoseBoard:
     def read(self, slot: int) -> tuple[float, float, float, HumanPose]:
         """(world, t0, takeovers, snapshot) of a slot: the control process. A writer that stays
         inside for more than a millisecond (the server stopped mid-write) gets the last whole read."""
-        return self._read(slot)[:4]
+        return self.slot(slot)[:4]
 
     def fit_time(self, slot: int) -> float:
         """When the tracker last placed the person of `slot` (time.monotonic s; -inf: never; NaN: not tracked)."""
-        return self._read(slot)[4]
+        return self.slot(slot)[4]
 
-    def _read(self, slot: int) -> tuple:
+    def slot(self, slot: int) -> tuple:
+        """(world, t0, takeovers, snapshot, fit_time) of a slot, read whole."""
         a = self._a[slot]
         end = None
         while True:
@@ -150,9 +151,11 @@ class BoardPeople:
     def poses_at(self, t: float, n: int) -> list[HumanPose]:
         out = []
         for p in range(n):
-            world, t0, takeovers, pose = self.board.read(p)
+            world, t0, takeovers, pose, fit_time = self.board.slot(p)
             bridge = self._bridge[p]
-            if world == self._world and math.isfinite(t0) and p < len(self._tracks):
+            if not math.isnan(fit_time):  # tracked: where the tracker says (as HumanInput), never a path
+                self._bridge[p] = None
+            elif world == self._world and math.isfinite(t0) and p < len(self._tracks):
                 self._bridge[p] = None
                 pose = pose_at(*self._tracks[p], t - t0)
             elif bridge is not None and takeovers == bridge[1]:

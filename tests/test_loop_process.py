@@ -141,6 +141,33 @@ def test_a_tracked_person_reaches_the_control_process_and_is_lost_there_after_th
     assert not untracked.tracking_lost(2)  # nobody tracked: never lost
 
 
+def test_a_tracked_person_is_where_the_tracker_says_even_when_the_cell_plays_its_paths():
+    """jssa-demo --human-udp --scenario: the scenario gives the cell, the tracker moves the people.
+    The control process starts following the paths (or a play does) before the board says who is
+    tracked; from then it must take the tracker's fit, as the server's HumanInput does, never the
+    path (which walked the person somewhere the tracker did not see them)."""
+    from jssa.human_frame import FrameTracker, encode_frame, pose_keypoints
+
+    sc = load_cell("pick_place", RobotSpec(), None)
+    shape = HumanShape()
+    tracker = FrameTracker(shape, timeout=5.0)
+    board = PoseBoard.create(multiprocessing.get_context("spawn"))
+    seen = BoardPeople(board, tracking_timeout=5.0)
+    seen.follow(sc, 0.0, 0)  # the control process's start with a scenario
+    human = HumanInput(shape, pose_at(sc.path, sc.right_hand, 0.0))
+    human.track(tracker, 1)
+    People([human]).attach(board)
+    tracker.feed(encode_frame(0.0, 1, {1: pose_keypoints(HumanPose(2.2, -1.3, 0.5), shape)}))
+    human.publish_fit()
+    for t in (0.5, 3.0, 6.0):  # the path has moved on by then; the tracked person stands still
+        p = seen.poses_at(t, 1)[0]
+        assert (p.x, p.y) == pytest.approx((2.2, -1.3), abs=1e-6), t
+        assert (p.x, p.y) == pytest.approx((human.pose_at(t).x, human.pose_at(t).y))
+    seen.follow(sc, 7.0, 1)  # a scenario played from the page
+    p = seen.poses_at(8.0, 1)[0]
+    assert (p.x, p.y) == pytest.approx((2.2, -1.3), abs=1e-6)
+
+
 def test_the_server_steers_a_spawned_control_process_and_sees_it_die():
     """A real control process: its ticks come back with the pose the board gave it, a command is
     applied before its future resolves, a hand-over to two people swaps at rest, pausing stops

@@ -4,11 +4,14 @@ through the viser websocket (app.probe). Every wait polls the panel for the stat
 
 from __future__ import annotations
 
+import asyncio
 import math
 import re
 import socket
 import subprocess
 import textwrap
+
+import pytest
 
 from test_human_frame import MALFORMED_CASES, PY, frame_bytes
 from test_server import Demo, client, run
@@ -97,3 +100,51 @@ def test_demo_follows_a_tracked_person_counts_bad_frames_and_says_when_tracking_
     assert received == 1 + len(MALFORMED_CASES) + 2 + sent  # every datagram seen (loopback drops none)
     assert final["loop"] == "running" and final["below d_min"].startswith("0 robot-caused")
     assert "jssa-demo: stopping" in demo.output
+
+
+WALK_IN = """\
+name = "walk_into_the_arm"
+duration = 3.0
+[robot]
+task = "home"
+[human]
+path = [[0.0, 2.0, 0.6, 3.14159], [2.0, 0.6, 0.0, 3.14159]]
+"""
+
+
+@pytest.mark.parametrize("loop", ["process", "thread"])
+def test_with_a_scenario_the_tracked_person_is_where_the_tracker_says_not_on_its_path(tmp_path, loop):
+    """`--human-udp --scenario`: the scenario gives the cell, the tracker the people. Its path
+    walks the person into the arm within 2 s; the tracker keeps them 3.2 m away. The guard (the
+    control loop, in its own process) must see the tracked person: the closest distance it
+    reports stays that of a person who never came near."""
+    scenario = tmp_path / "walk_in.toml"
+    scenario.write_text(textwrap.dedent(WALK_IN))
+    demo = Demo(tmp_path, "--no-rerun", "--human-udp", "0", "--scenario", str(scenario), "--loop", loop).start()
+    port = int(re.search(r"HumanFrames on UDP 127\.0\.0\.1:(\d+)", demo.output).group(1))
+    far = HumanPose(3.2, 0.6, math.pi)
+
+    async def session():
+        c = await client(demo)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            k = 0
+            s.sendto(frame_bytes(k, far), ("127.0.0.1", port))
+            await c.wait_for(lambda: "(tracked)" in c.status()["human"], 10)
+            ticks = c.number("ticks")
+            while c.number("ticks") < ticks + 3.0 / 0.008:  # 3 s of ticks: the path is long over
+                k += 1
+                s.sendto(frame_bytes(k, far), ("127.0.0.1", port))  # (30 frames/s: never lost)
+                await asyncio.sleep(1 / 30)
+            final = c.status()
+        await c.close()
+        return final
+
+    try:
+        final = run(session())
+    finally:
+        demo.stop()
+    assert final["human"].startswith("x 3.200 m, y 0.600 m"), final["human"]
+    distance = float(final["distance"].split()[0])
+    closest = float(final["min distance"].split()[0])
+    assert distance > 2.0, final          # the tick's person is the tracked one, 3.2 m out
+    assert closest > 0.9, final           # and never the path's, which ends 0.6 m from the base
