@@ -38,7 +38,7 @@ def demo(robot):
     for _ in range(60):
         loop._step_once(0.008, 0.0001, time.perf_counter())
     app = SimpleNamespace(loop=loop, people=people, publisher=SimpleNamespace(dropped=0), robot_label="FANUC",
-                          receiver=None)
+                          receiver=None, streaming=False)
     return app, loop
 
 
@@ -73,7 +73,7 @@ def test_the_status_before_the_first_tick_says_so(robot):
     people = People([HumanInput(shape, HumanPose(0.9, 0.0, np.pi))])
     ctrl = Controller(robot, "home")
     app = SimpleNamespace(loop=ControlLoop(ctrl, people), people=people, publisher=SimpleNamespace(dropped=0),
-                          robot_label="FANUC", receiver=None)
+                          robot_label="FANUC", receiver=None, streaming=False)
     r = rows(status_markdown(app))
     assert r["distance"] == "-" and r["ticks"] == "0"
 
