@@ -1320,11 +1320,14 @@ class EveryPairTick:
     `MultiJSSAFilter.candidate_pairs` and `MultiJSSAFilter.__call__`: `tick(q, dq, ddq, u_nom,
     human_segments, human_velocity) -> (pair, FilterOutput, U)`, the same figures as those pieces
     with the filter's activation distance (the controller's, which it passes them; the QP (14)
-    over the rows, on the ticks that need it, is the filter's piqp). A tick on which coal must
-    answer a box pair runs the pieces instead."""
+    over the rows, on the ticks that need it, is solved exactly by `jssa.compiled_qp`). A tick on
+    which coal must answer a box pair runs the pieces instead (and the filter's piqp)."""
 
     def __init__(self, chain: SerialChain, distance, multi_filter, row: CompiledRow, box: JerkBox):
+        from .compiled_qp import CompiledMultiRowQP
+
         self.distance, self.filter, self.row, self.box = distance, multi_filter, row, box
+        self.qp = CompiledMultiRowQP(multi_filter.multi_qp)
         self._table = t = distance._pair_table
         self._args = t.tick_args
         self.n = chain.nv
@@ -1349,7 +1352,7 @@ class EveryPairTick:
         if flags % 2.0 == 1.0:    # the nominal clipped to U keeps every row
             return pair, FilterOutput(out[2 * n:3 * n], flags == 3.0, False, pair.distance, d_dot, d_ddot, phi,
                                       rel_v, rel_a), bounds
-        u, infeasible = f.multi_qp.solve(u_nom, rows[:, :n], rows[:, n], rows[:, n + 1], *bounds)
+        u, infeasible = self.qp.solve(u_nom, rows[:, :n], rows[:, n], rows[:, n + 1], *bounds)
         return pair, FilterOutput(u, True, infeasible, pair.distance, d_dot, d_ddot, phi, rel_v, rel_a), bounds
 
 
@@ -1561,12 +1564,16 @@ class GuardTick:
     """The default guard's filter on a tick in one kernel (`_guard_tick`) where the reference takes
     `DistanceModel.critical_pair` (the closest movable person pair), U and `GuardFilter.__call__`:
     `tick(q, dq, ddq, u_nom, human_segments, human_velocity) -> (pair, FilterOutput, U)`, the same
-    figures as the compiled pieces (the QP (14) over the rows, on the ticks that need it, is the
-    filter's piqp; `last_rows`: the last tick's [L | S | distance], `GuardFilter.constraint_rows`).
-    A tick on which coal must answer a box pair runs those pieces instead."""
+    figures as the compiled pieces (the QP (14) over the rows, on the ticks that need it, solved
+    exactly by `jssa.compiled_qp`; `last_rows`: the last tick's [L | S | distance],
+    `GuardFilter.constraint_rows`). A tick on which coal must answer a box pair runs those pieces
+    instead (and the filter's piqp)."""
 
     def __init__(self, chain: SerialChain, distance, guard_filter):
+        from .compiled_qp import CompiledMultiRowQP
+
         self.distance, self.filter = distance, guard_filter
+        self.qp = CompiledMultiRowQP(guard_filter.multi_qp)
         self.last_rows = np.empty((0, chain.nv + 2))
         self._table = t = distance._pair_table
         self._args = t.tick_args
@@ -1603,7 +1610,7 @@ class GuardTick:
         if keeps:
             return pair, FilterOutput(out[2 * n:3 * n], False, False, pair.distance, d_dot, d_ddot, phi, rel_v,
                                       rel_a), bounds
-        u, infeasible = f.multi_qp.solve(u_nom, rows[:, :n], rows[:, n], rows[:, n + 1], *bounds)
+        u, infeasible = self.qp.solve(u_nom, rows[:, :n], rows[:, n], rows[:, n + 1], *bounds)
         return pair, FilterOutput(u, True, infeasible, pair.distance, d_dot, d_ddot, phi, rel_v, rel_a), bounds
 
 
@@ -1627,14 +1634,14 @@ def guard_rows(chain: SerialChain, caps, q, dq, ddq, human_segments, human_veloc
 
 def warm_up() -> float:
     """Compile the kernels, or load them from the disk cache: the planner's (`jssa.compiled_plan`),
-    then a few guarded ticks of the FANUC with a person near (the receiving hand and a table
+    the several-row QP's (`jssa.compiled_qp`), then a few guarded ticks of the FANUC with a person near (the receiving hand and a table
     included) and two of the paper's filter on every pair and on its single pair, and the pieces of
     the one-kernel ticks
     (which a tick runs when coal answers a box pair). Returns the seconds it took: tens of seconds
     the first time after an install, under a second after."""
     import time
 
-    from . import compiled_plan
+    from . import compiled_plan, compiled_qp
     from .controller import Controller, ControllerConfig
     from .geometry import Obstacle
     from .guard import GUARD_INDEX
@@ -1643,6 +1650,7 @@ def warm_up() -> float:
 
     t0 = time.perf_counter()
     compiled_plan.warm_up()
+    compiled_qp.warm_up()
     table = Obstacle("box", center=np.array([0.55, 0.0, 0.45]), size=np.array([0.4, 1.2, 0.9]))
     for task in ("home", "handover"):
         ctrl = Controller(RobotModel(), task, ControllerConfig(params=GUARD_INDEX), [table],

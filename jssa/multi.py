@@ -7,15 +7,80 @@ afar has phi >= 0 long before they are near.
 When the rows conflict (no jerk in U meets them all) each row gets a slack s_i >= 0, weighted by
 how close its pair is: w_i = slack_weight (d_ref / (d_ref + max(d_i, 0)))^2, so the closest
 pairs give way last. The tick is flagged infeasible; the nominal is never passed unchecked.
+
+Both QPs are strictly convex with a diagonal Hessian and a handful of variables (6, or 6 + m), so
+they are solved exactly, by the dual active-set method of Goldfarb and Idnani (`dual_active_set`),
+rather than to an interior point's tolerance (piqp's 1e-8 left commands up to 4e-2 rad/s^3 apart
+from the exact ones, and the compiled kernel, `jssa.compiled_qp`, solves them exactly).
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-import piqp
 
 from .geometry import CriticalPair, DistanceModel
 from .safety import FilterInput, FilterOutput, IndexParams, InvalidParameter, JSSAFilter
+
+SOLVED, INFEASIBLE, GAVE_UP = 0, 1, 2
+"""`dual_active_set`'s outcomes."""
+MAX_STEPS = 500   # active-set changes before a solve gives up (each adds or drops a constraint)
+FEASIBLE = 1e-11  # a constraint holds within this (the scaled units: |x| <= 1, unit normals)
+
+
+def dual_active_set(h: np.ndarray, c: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, int]:
+    """min 1/2 x' diag(h) x + c' x  s.t.  A x >= b, by the dual active-set method (D. Goldfarb and
+    A. Idnani, Math. Programming 27, 1983): from the unconstrained minimum, take the most violated
+    constraint p and step until it holds, in the primal along z (which keeps the active
+    constraints' values: N z = 0) and in the dual (the active multipliers move by -t r, p's by
+    +t); an active constraint whose multiplier would turn negative leaves first. Returns (x,
+    SOLVED | INFEASIBLE (p depends on the active constraints and no multiplier can give way: no x
+    meets them all) | GAVE_UP (MAX_STEPS))."""
+    n = len(h)
+    x = -c / h
+    lam = np.zeros(len(b))
+    active: list[int] = []
+    for _ in range(MAX_STEPS):
+        s = A @ x - b
+        s[active] = np.inf
+        p = int(np.argmin(s))
+        if not s[p] < -FEASIBLE:
+            return x, SOLVED
+        a = A[p]
+        while True:
+            N = A[active]                                            # (q, n): the active normals
+            r = np.linalg.solve((N / h) @ N.T, (N / h) @ a) if active else np.zeros(0)   # the dual step
+            z = (a - N.T @ r) / h                                    # the primal step
+            zn = float(z @ a)
+            dependent = len(active) == n or zn <= 1e-12 * float(a @ (a / h))
+            t1, j = math.inf, -1                                     # the largest dual step: lam_A - t r >= 0
+            for k in np.flatnonzero(r > 1e-14):
+                if lam[active[k]] / r[k] < t1:
+                    t1, j = lam[active[k]] / r[k], int(k)
+            if dependent:
+                if j < 0:
+                    return x, INFEASIBLE
+                t = t1
+            else:
+                t2 = -float(a @ x - b[p]) / zn                       # the full step: p holds with equality
+                t = min(t1, t2)
+                x = x + t * z
+            lam[active] -= t * r
+            lam[p] += t
+            if not dependent and t == t2:
+                active.append(p)
+                break
+            lam[active[j]] = 0.0                                     # the blocking constraint leaves
+            del active[j]
+    return x, GAVE_UP
+
+
+def with_box(G: np.ndarray, S: np.ndarray, xl: np.ndarray, xu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A, b of G x >= S and xl <= x <= xu for the first len(xl) variables: [G; I; -I], [S; xl; -xu]."""
+    n, nv = G.shape[1], len(xl)
+    eye = np.eye(nv, n)
+    return np.vstack([G, eye, -eye]), np.concatenate([S, xl, -xu])
 
 CONSTRAINTS = ("single", "all")
 """What jssa guards: the critical pair only (`single`, the paper) or every pair nearby (`all`)."""
@@ -23,24 +88,17 @@ CONSTRAINTS = ("single", "all")
 
 class MultiRowQP:
     """min |u - u_nom|^2 s.t. L u >= S (m rows), lo <= u <= hi: the Euclidean metric (V = I),
-    scaled as SafeControlQP (x = u / scale). A new piqp solver is set up on every solve (the rows
-    change from tick to tick). Rows that hold over the whole box are dropped first; when the rest
-    cannot all be met, each gets a slack (module docstring) and the result is flagged."""
+    scaled as SafeControlQP (x = u / scale), solved exactly (`dual_active_set`). Rows that hold
+    over the whole box are dropped first; when the rest cannot all be met, each gets a slack
+    (module docstring) and the result is flagged."""
 
     def __init__(self, n: int, scale: np.ndarray, slack_weight: float = 1e4, d_ref: float = 0.1):
         self.n = n
         self.scale = np.asarray(scale, dtype=float)
-        D = np.diag(self.scale)
-        P = D @ D
-        self.P = np.asfortranarray(2.0 * P / np.mean(np.diag(P)))
+        P = self.scale ** 2
+        self.h = 2.0 * P / np.mean(P)  # the Hessian's diagonal in x
         self.slack_weight = slack_weight
         self.d_ref = d_ref
-
-    def _solver(self, P, c, G, h, xl, xu):
-        s = piqp.DenseSolver()
-        s.settings.verbose = False
-        s.setup(np.asfortranarray(P), c, None, None, np.asfortranarray(G), h, np.full(len(h), np.inf), xl, xu)
-        return s
 
     def solve(self, u_nom, L: np.ndarray, S: np.ndarray, distances: np.ndarray, lo, hi) -> tuple[np.ndarray, bool]:
         sc, n = self.scale, self.n
@@ -53,24 +111,22 @@ class MultiRowQP:
         stuck = (norms <= 1e-12) & (S > 0)
         G, S, distances, norms = G[live] / norms[live, None], S[live] / norms[live], distances[live], norms[live]
         m = len(S)
-        c = -(self.P @ x_nom)
+        c = -(self.h * x_nom)
         if m == 0:
             return np.clip(u_nom, lo, hi), bool(stuck.any())
         best = np.where(G > 0, G * xu, G * xl).sum(axis=1)
         if np.all(best >= S):  # each row alone can be met: try them all together
-            s = self._solver(self.P, c, G, S, xl, xu)
-            if s.solve() == piqp.PIQP_SOLVED:
-                return np.clip(s.result.x * sc, lo, hi), bool(stuck.any())
+            x, status = dual_active_set(self.h, c, *with_box(G, S, xl, xu))
+            if status == SOLVED:
+                return np.clip(x * sc, lo, hi), bool(stuck.any())
         # relaxed: one slack per row (in the units of S: phi rho), the closer pairs dearer to relax
         w = self.slack_weight * (self.d_ref / (self.d_ref + np.maximum(distances, 0.0))) ** 2 * norms ** 2
-        Pr = np.zeros((n + m, n + m))
-        Pr[:n, :n] = self.P
-        Pr[n:, n:] = np.diag(2.0 * w)
-        Gr = np.hstack([G, np.eye(m)])
-        s = self._solver(Pr, np.r_[c, np.zeros(m)], Gr, S, np.r_[xl, np.zeros(m)], np.r_[xu, np.full(m, np.inf)])
-        if s.solve() == piqp.PIQP_SOLVED:
-            return np.clip(s.result.x[:n] * sc, lo, hi), True
-        # the solver failed: push the closest pair's row as far as U allows; a joint the row does
+        Gr = np.vstack([np.hstack([G, np.eye(m)]), np.hstack([np.zeros((m, n)), np.eye(m)])])  # rows; s >= 0
+        x, status = dual_active_set(np.r_[self.h, 2.0 * w], np.r_[c, np.zeros(m)],
+                                    *with_box(Gr, np.r_[S, np.zeros(m)], xl, xu))
+        if status == SOLVED:
+            return np.clip(x[:n] * sc, lo, hi), True
+        # no solution found: push the closest pair's row as far as U allows; a joint the row does
         # not depend on (|G| ~ 0: its sign is round-off) keeps its nominal
         g = G[int(np.argmin(distances))]
         return np.where(g > 1e-9, hi, np.where(g < -1e-9, lo, np.clip(u_nom, lo, hi))), True

@@ -372,6 +372,29 @@ def test_the_shield_s_brake_clearance_matches_the_reference(robot, shape, chain,
     assert finite == 60
 
 
+def test_the_compiled_several_row_qp_is_the_reference_s(robot):
+    """jssa.compiled_qp against MultiRowQP on random QPs (tests/test_multi.py's): the same flag
+    and, where every row can be met, the same command to 1e-9 rad/s^3; the relaxed problems
+    (slacks weighted up to 1e4 against the jerks: ill-conditioned) to 1e-6 of the limits."""
+    from jssa.compiled_qp import CompiledMultiRowQP
+    from jssa.multi import MultiRowQP
+    from test_multi import _random_qp
+
+    jmax = robot.limits.jerk
+    ref = MultiRowQP(6, jmax)
+    fast = CompiledMultiRowQP(ref)
+    rng = np.random.default_rng(11)
+    flagged = 0
+    for _ in range(500):
+        problem = _random_qp(rng, jmax)
+        a, fa = ref.solve(*problem)
+        b, fb = fast.solve(*problem)
+        assert fa == fb
+        np.testing.assert_allclose(b, a, atol=1e-6 * jmax.max() if fa else 1e-9)
+        flagged += fa
+    assert 50 < flagged < 450
+
+
 def _same_run(sc, **kw):
     a = run_scenario(sc, robot=RobotModel(), backend="reference", **kw)
     b = run_scenario(sc, robot=RobotModel(), backend="compiled", **kw)

@@ -213,3 +213,58 @@ def test_a_second_person_running_in_from_afar_gets_rows_before_they_are_near(rob
                 assert (o.robot_link, o.agent_id) in built
     assert counts["standing"] == []
     assert len(counts["running"]) > 0
+
+
+def _random_qp(rng, jmax):
+    """Rows as the pairs of a person give them: some independent, some nearly parallel; a box
+    narrower than the limits; a nominal the rows may or may not allow."""
+    m = int(rng.integers(1, 12))
+    L = rng.normal(size=(m, 6)) * rng.uniform(0.1, 3, size=(m, 1)) * 1e-3
+    if rng.random() < 0.3:
+        L = L[0] + 0.05 * rng.normal(size=(m, 6)) * 1e-3
+    u_nom = rng.uniform(-1, 1, 6) * jmax
+    lo, hi = -jmax * rng.uniform(0.2, 1, 6), jmax * rng.uniform(0.2, 1, 6)
+    S = L @ u_nom + rng.uniform(-0.05, 0.2, m)
+    return u_nom, L, S, rng.uniform(-0.05, 0.5, m), lo, hi
+
+
+def test_the_several_row_qp_is_solved_exactly_and_says_when_its_rows_conflict(robot):
+    """MultiRowQP (the dual active-set method) against piqp in another formulation
+    (`helpers.qp_oracle`) on random QPs: where some u in the box meets every row, the command
+    meets them all to round-off (piqp: to its tolerance) and is no farther from the nominal than
+    piqp's; where none does, it is flagged and is the relaxed problem's minimiser."""
+    jmax = robot.limits.jerk
+    qp = MultiRowQP(6, jmax)
+    rng = np.random.default_rng(7)
+    seen = {"met": 0, "relaxed": 0}
+    for _ in range(400):
+        u_nom, L, S, ds, lo, hi = _random_qp(rng, jmax)
+        u, infeasible = qp.solve(u_nom, L, S, ds, lo, hi)
+        assert np.all(u >= lo) and np.all(u <= hi)
+        scale = np.abs(L) @ jmax
+        met, feasible = qp_oracle(u_nom, L, S + 1e-6 * scale, lo, hi)
+        if feasible:
+            assert not infeasible
+            assert np.all(L @ u >= S - 1e-12 * scale), "the rows can be met, and the command does not meet them"
+            assert np.sum((u - u_nom) ** 2) <= np.sum((met - u_nom) ** 2) * (1 + 1e-9)
+            seen["met"] += 1
+        elif not qp_oracle(u_nom, L, S - 1e-6 * scale, lo, hi)[1]:
+            assert infeasible, "no u in U meets every row, and the command is not flagged"
+            w = np.mean(jmax**2) * SLACK_WEIGHT * (0.1 / (0.1 + np.maximum(ds, 0.0))) ** 2
+            relaxed, ok = qp_oracle(u_nom, L, S, lo, hi, w)
+            assert ok
+            cost = lambda v: float(np.sum((v - u_nom) ** 2) + w @ np.maximum(0.0, S - L @ v) ** 2)  # noqa: E731
+            assert cost(u) <= cost(relaxed) * (1 + 1e-9)
+            seen["relaxed"] += 1
+    assert seen["met"] > 50 and seen["relaxed"] > 50, seen
+
+
+def test_a_row_no_jerk_in_the_box_can_meet_is_flagged_by_the_active_set_method():
+    """dual_active_set on its own: x >= 1 and x <= 0 cannot both hold; x >= 1 and x <= 2 can."""
+    from jssa.multi import INFEASIBLE, SOLVED, dual_active_set
+
+    h, c = np.array([2.0]), np.array([0.0])
+    x, status = dual_active_set(h, c, np.array([[1.0], [-1.0]]), np.array([1.0, 0.0]))
+    assert status == INFEASIBLE
+    x, status = dual_active_set(h, c, np.array([[1.0], [-1.0]]), np.array([1.0, -2.0]))
+    assert status == SOLVED and x[0] == pytest.approx(1.0, abs=1e-15)

@@ -1,0 +1,228 @@
+"""The several-row QP (14) of the guard and of the paper's every-pair filter compiled with numba:
+`jssa.multi.MultiRowQP.solve` in one kernel, `multi_row_qp`, and its solver `jssa.multi.dual_active_set`
+(Goldfarb-Idnani) in another, by the same steps as the Python reference.
+
+    min |u - u_nom|^2   s.t.   L u >= S (m rows),   lo <= u <= hi
+
+scaled as MultiRowQP (x = u / scale), the rows that hold over the whole box dropped and the rest
+normalised, and, when they cannot all be met, the relaxed QP with one slack per row weighted by
+how close its pair is. Each step of the active-set method solves the small system of the active
+constraints afresh (at most 6 + m of them). The Python MultiRowQP stays the reference
+(`--backend reference`); they agree to round-off (`tests/test_compiled.py`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .compiled import njit
+from .multi import FEASIBLE, MAX_STEPS
+
+
+@njit(cache=True, nogil=True)
+def _dual_active_set(h, c, A, b, x):
+    """`jssa.multi.dual_active_set`: writes the minimiser into x and returns its outcome (SOLVED 0,
+    INFEASIBLE 1, GAVE_UP 2)."""
+    nv, nc = A.shape[1], A.shape[0]
+    for i in range(nv):
+        x[i] = -c[i] / h[i]
+    lam = np.zeros(nc)
+    active = np.empty(nv, np.int64)
+    is_active = np.zeros(nc, np.bool_)
+    q = 0
+    z = np.empty(nv)
+    for _ in range(MAX_STEPS):
+        # the most violated constraint
+        p, worst = -1, -FEASIBLE
+        for k in range(nc):
+            if not is_active[k]:
+                s = -b[k]
+                for i in range(nv):
+                    s += A[k, i] * x[i]
+                if s < worst:
+                    p, worst = k, s
+        if p < 0:
+            return 0
+        while True:  # step until constraint p holds (dropping blocking constraints on the way)
+            r = np.zeros(q)
+            if q > 0:
+                M = np.empty((q, q))
+                v = np.empty(q)
+                for a in range(q):
+                    ka = active[a]
+                    v[a] = 0.0
+                    for i in range(nv):
+                        v[a] += A[ka, i] * A[p, i] / h[i]
+                    for e in range(q):
+                        kb = active[e]
+                        s = 0.0
+                        for i in range(nv):
+                            s += A[ka, i] * A[kb, i] / h[i]
+                        M[a, e] = s
+                r = np.linalg.solve(M, v)
+            zn, full = 0.0, 0.0
+            for i in range(nv):
+                zi = A[p, i]
+                for a in range(q):
+                    zi -= A[active[a], i] * r[a]
+                z[i] = zi / h[i]
+                zn += z[i] * A[p, i]
+                full += A[p, i] * A[p, i] / h[i]
+            dependent = q == nv or zn <= 1e-12 * full  # (p in the span of the active normals)
+            # the dual step that keeps every active multiplier >= 0
+            t1, t2, j = math.inf, math.inf, -1
+            for a in range(q):
+                if r[a] > 1e-14:
+                    ratio = lam[active[a]] / r[a]
+                    if ratio < t1:
+                        t1, j = ratio, a
+            if dependent:  # p depends on the active constraints: a step in the dual only
+                if j < 0:
+                    return 1
+                t = t1
+            else:
+                s = -b[p]
+                for i in range(nv):
+                    s += A[p, i] * x[i]
+                t2 = -s / zn
+                t = min(t1, t2)
+                for i in range(nv):
+                    x[i] += t * z[i]
+            for a in range(q):
+                lam[active[a]] -= t * r[a]
+            lam[p] += t
+            if not dependent and t == t2:  # p holds with equality: it joins the active set
+                active[q] = p
+                is_active[p] = True
+                q += 1
+                break
+            # the blocking constraint leaves
+            kj = active[j]
+            lam[kj] = 0.0
+            is_active[kj] = False
+            for a in range(j, q - 1):
+                active[a] = active[a + 1]
+            q -= 1
+    return 2
+
+
+@njit(cache=True, nogil=True)
+def _with_box(G, S, nv, xl, xu):
+    """[G; I; -I] and [S; xl; -xu]: the rows, then the box lo <= x <= hi of the first nv variables
+    (G may have more columns: the slacks, whose s >= 0 are rows of G)."""
+    m, n = G.shape
+    A = np.zeros((m + 2 * nv, n))
+    b = np.empty(m + 2 * nv)
+    A[:m] = G
+    b[:m] = S
+    for i in range(nv):
+        A[m + i, i] = 1.0
+        b[m + i] = xl[i]
+        A[m + nv + i, i] = -1.0
+        b[m + nv + i] = -xu[i]
+    return A, b
+
+
+@njit(cache=True, nogil=True)
+def multi_row_qp(u_nom, L, S, distances, lo, hi, scale, P_diag, slack_weight, d_ref):
+    """`MultiRowQP.solve`: (u, infeasible), by the same steps."""
+    n = u_nom.shape[0]
+    x_nom, xl, xu = u_nom / scale, lo / scale, hi / scale
+    G = L * scale
+    m0 = G.shape[0]
+    keep = np.zeros(m0, np.bool_)
+    stuck = False
+    for k in range(m0):
+        worst, norm2 = 0.0, 0.0
+        for i in range(n):
+            worst += G[k, i] * (xl[i] if G[k, i] > 0 else xu[i])
+            norm2 += G[k, i] * G[k, i]
+        norm = math.sqrt(norm2)
+        keep[k] = (worst < S[k]) and (norm > 1e-12)
+        stuck |= (norm <= 1e-12) and (S[k] > 0)
+    idx = np.flatnonzero(keep)
+    m = idx.shape[0]
+    u = np.empty(n)
+    if m == 0:
+        for i in range(n):
+            u[i] = min(max(u_nom[i], lo[i]), hi[i])
+        return u, stuck
+    Gm = np.empty((m, n))
+    Sm = np.empty(m)
+    dm = np.empty(m)
+    norms = np.empty(m)
+    all_alone = True  # each row alone can be met inside the box
+    for r in range(m):
+        k = idx[r]
+        norm = math.sqrt(np.sum(G[k] * G[k]))
+        norms[r] = norm
+        best = 0.0
+        for i in range(n):
+            Gm[r, i] = G[k, i] / norm
+            best += Gm[r, i] * (xu[i] if Gm[r, i] > 0 else xl[i])
+        Sm[r] = S[k] / norm
+        dm[r] = distances[k]
+        all_alone &= best >= Sm[r]
+    c = -(P_diag * x_nom)
+    x = np.empty(n)
+    if all_alone:
+        A, b = _with_box(Gm, Sm, n, xl, xu)
+        if _dual_active_set(P_diag, c, A, b, x) == 0:
+            for i in range(n):
+                u[i] = min(max(x[i] * scale[i], lo[i]), hi[i])
+            return u, stuck
+    # relaxed: a slack per row, the closer pairs dearer to relax
+    h = np.empty(n + m)
+    cr = np.zeros(n + m)
+    h[:n] = P_diag
+    cr[:n] = c
+    Gr = np.zeros((2 * m, n + m))
+    Sr = np.zeros(2 * m)
+    for r in range(m):
+        w = slack_weight * (d_ref / (d_ref + max(dm[r], 0.0))) ** 2 * norms[r] ** 2
+        h[n + r] = 2.0 * w
+        Gr[r, :n] = Gm[r]
+        Gr[r, n + r] = 1.0
+        Sr[r] = Sm[r]
+        Gr[m + r, n + r] = 1.0  # s_r >= 0
+    A, b = _with_box(Gr, Sr, n, xl, xu)
+    xr = np.empty(n + m)
+    if _dual_active_set(h, cr, A, b, xr) == 0:
+        for i in range(n):
+            u[i] = min(max(xr[i] * scale[i], lo[i]), hi[i])
+        return u, True
+    # no solution found: push the closest pair's row as far as U allows (MultiRowQP's fallback)
+    g = Gm[np.argmin(dm)]
+    for i in range(n):
+        u[i] = hi[i] if g[i] > 1e-9 else lo[i] if g[i] < -1e-9 else min(max(u_nom[i], lo[i]), hi[i])
+    return u, True
+
+
+class CompiledMultiRowQP:
+    """`jssa.multi.MultiRowQP`'s face (`solve`), its kernel `multi_row_qp`."""
+
+    def __init__(self, reference):
+        self.n = reference.n
+        self.scale = np.ascontiguousarray(reference.scale, dtype=float)
+        self.P_diag = np.ascontiguousarray(reference.h, dtype=float)
+        self.slack_weight = float(reference.slack_weight)
+        self.d_ref = float(reference.d_ref)
+
+    def solve(self, u_nom, L, S, distances, lo, hi) -> tuple[np.ndarray, bool]:
+        u, infeasible = multi_row_qp(np.ascontiguousarray(u_nom, dtype=float), np.ascontiguousarray(L, dtype=float),
+                                     np.ascontiguousarray(S, dtype=float), np.ascontiguousarray(distances, dtype=float),
+                                     np.ascontiguousarray(lo, dtype=float), np.ascontiguousarray(hi, dtype=float),
+                                     self.scale, self.P_diag, self.slack_weight, self.d_ref)
+        return u, bool(infeasible)
+
+
+def warm_up() -> None:
+    """Compile the kernel (or load it from the disk cache): a QP whose rows can be met and one
+    whose rows cannot."""
+    n = 6
+    scale, P = np.ones(n), np.full(n, 2.0)
+    L = np.vstack([np.eye(n)[0], -np.eye(n)[0]])
+    for S in (np.array([0.5, -0.6]), np.array([0.5, 0.5])):
+        multi_row_qp(np.zeros(n), L, S, np.array([0.1, 0.2]), -np.ones(n), np.ones(n), scale, P, 1e4, 0.1)
