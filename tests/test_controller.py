@@ -135,12 +135,14 @@ def test_larger_lambda1_triggers_earlier_as_in_table_i(robot):
 
 
 def test_larger_lambda2_lets_a_decelerating_human_come_closer(robot):
-    """Table I: lambda2 relaxes the filter when the human decelerates (d-ddot holds the
-    tangential term (|v_rel|^2 - d-dot^2) / d >= 0, which lowers phi)."""
+    """Table I, on the paper's filter: lambda2 relaxes it when the human decelerates (d-ddot holds
+    the tangential term (|v_rel|^2 - d-dot^2) / d >= 0, which lowers phi). (The guard comes to the
+    same closest distance, 0.400 m, on both settings: here its rows cannot all be met on 379
+    ticks, and the relaxed QP decides.)"""
     sc = load_scenario("approach_retreat")
-    near = [run_scenario(sc, "jssa", IndexParams(lambda1=8.0, lambda2=l2), robot=robot).metrics["min_distance"]
-            for l2 in (1.0, 8.0)]
-    assert near[1] < near[0]
+    near = [run_scenario(sc, "jssa", IndexParams(lambda1=8.0, lambda2=l2), robot=robot, paper=True).metrics[
+        "min_distance"] for l2 in (1.0, 8.0)]
+    assert near[1] < near[0] - 0.02  # (0.208 m against 0.263 m)
 
 
 def test_pick_and_place_progresses_and_stays_safe(robot):
