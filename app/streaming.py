@@ -16,6 +16,7 @@ whom below d_min (0 nobody, 1 the person, 2 the robot; jssa.controller's violati
 
 from __future__ import annotations
 
+import math
 import queue
 import socket
 import sys
@@ -200,7 +201,8 @@ class StopRecording:
 
 @dataclass
 class ClosePublisher:
-    """Publish what is queued, close the recording, end the thread; `done` gets the result."""
+    """Publish what is queued (until the close's time is up), close the recording, end the
+    thread; `done` gets the result."""
 
     done: Future
 
@@ -225,6 +227,8 @@ class Publisher:
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
         self.dropped = 0
         self.published = 0
+        self.unwritten = 0   # ticks still queued when the close ran out of time
+        self._close_by = math.inf  # (time.monotonic s) set by `close`
         self.recording: Recording | None = None
         self.last_result: RecordingResult | None = None
         self.errors = 0
@@ -266,11 +270,14 @@ class Publisher:
         return self.recording is not None
 
     def close(self, timeout: float = 1.0) -> RecordingResult | None:
-        """Publish what is queued, close an open recording (flushed) and end the thread.
-        Returns the closed recording, if one was open."""
+        """Publish what is queued, close an open recording (flushed) and end the thread, within
+        about `timeout` s: the ticks still queued after 60 % of it are not published (counted in
+        `unwritten` and said once), so that the recording is closed whole. Returns the closed
+        recording, if one was open."""
         if not self._thread.is_alive():
             return None
         fut: Future = Future()
+        self._close_by = time.monotonic() + 0.6 * timeout  # (the thread skips ticks after it)
         self._q.put_nowait(ClosePublisher(fut))
         try:
             return fut.result(timeout)
@@ -298,7 +305,7 @@ class Publisher:
                 continue
             try:
                 if isinstance(item, TickRecord):
-                    self._tick(item)
+                    self._tick_or_skip(item)
                 elif isinstance(item, FaultEvent):
                     self._fault(item)
                 elif isinstance(item, SetWorld):
@@ -311,6 +318,10 @@ class Publisher:
                     self._done(item.done, self._stop())
                 elif isinstance(item, ClosePublisher):
                     self._drain()
+                    if self.unwritten:
+                        self.log(f"jssa-demo: the rerun publisher was {self.unwritten} ticks "
+                                 f"({self.unwritten * self.tau:.1f} s) behind when the demo closed: "
+                                 "the recording and the live stream end that much early")
                     res = self._stop()
                     if self._live_stream is not None:
                         try:
@@ -338,16 +349,23 @@ class Publisher:
             fut.set_result(value)
 
     def _drain(self) -> None:
-        """Publish every tick still queued (at close)."""
+        """Publish every tick still queued (at close; `_tick_or_skip`)."""
         while True:
             try:
                 item = self._q.get_nowait()
             except queue.Empty:
                 return
             if isinstance(item, TickRecord):
-                self._tick(item)
+                self._tick_or_skip(item)
             elif isinstance(getattr(item, "done", None), Future) and not item.done.done():
                 item.done.set_exception(RuntimeError("the publisher is closing"))
+
+    def _tick_or_skip(self, r: TickRecord) -> None:
+        """Publish a tick, unless a close is under way and its time is up (then count it)."""
+        if self.unwritten or time.monotonic() > self._close_by:
+            self.unwritten += 1
+        else:
+            self._tick(r)
 
     def _tick(self, r: TickRecord) -> None:
         if self._live_stream is not None:

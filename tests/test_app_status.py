@@ -95,6 +95,35 @@ def test_the_publisher_drops_and_counts_ticks_beyond_its_queue_and_keeps_every_o
     assert pub.published == QUEUE_LIMIT
 
 
+def test_a_publisher_far_behind_at_close_still_closes_a_whole_recording_and_says_how_much_is_missing(
+        demo, robot, tmp_path):
+    """Ctrl-C while the publisher is seconds behind (a saturated server): the close publishes
+    what it can within its time, closes the recording so that it reads back, and says how many
+    ticks (and seconds) the recording misses, once; nothing is lost silently."""
+    from app.export import RecordingInfo
+    from jssa.recording import read_scalars
+
+    _, loop = demo
+    logged = []
+    pub = Publisher(robot, HumanShape(), [], 0.05, None, tmp_path, log=logged.append)
+    info = RecordingInfo(algorithm="jssa", params=loop.applied.params, task="home", start_deg=np.zeros(6),
+                         waypoints_deg=[], segment_time=1.0, obstacles=[])
+    done = pub.start_recording(info)
+    rec = loop.latest
+    n = 4000  # 32 s of ticks queued before the thread runs
+    for i in range(n):
+        pub.put(dataclasses.replace(rec, seq=rec.seq + i))
+    pub.start()
+    path = done.result(30)
+    result = pub.close(timeout=0.5)
+    assert result is not None and result.rrd == path
+    assert 0 < pub.unwritten < n and result.ticks + pub.unwritten == n
+    said = [m for m in logged if "behind" in m]
+    assert len(said) == 1 and f"{pub.unwritten} ticks" in said[0], logged
+    ticks, _ = read_scalars(path)["/plots/loop/lateness_ms"]
+    assert len(np.unique(ticks)) == result.ticks  # the recording reads back, every tick it says it holds
+
+
 def test_the_applied_row_is_what_the_controller_runs_once_the_command_is_done(demo):
     """A settings change is a command to the control thread; by the time its future is done the
     loop's `applied` (the status panel's "applied" row, the next TickRecord's) reads the
