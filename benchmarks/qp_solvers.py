@@ -40,35 +40,21 @@ from jssa.simulation import controller_for  # noqa: E402
 class PiqpMultiRowQP(MultiRowQP):
     """MultiRowQP with piqp (default settings) solving the QP and its relaxation, as before."""
 
-    def _piqp(self, h, c, G, S, xl, xu):
+    @staticmethod
+    def _piqp(h, c, G, S, xl, xu):
         s = piqp.DenseSolver()
         s.settings.verbose = False
         s.setup(np.asfortranarray(np.diag(h)), c, None, None, np.asfortranarray(G), S, np.full(len(S), np.inf), xl, xu)
         return s.result.x if s.solve() == piqp.PIQP_SOLVED else None
 
-    def solve(self, u_nom, L, S, distances, lo, hi):
-        sc, n = self.scale, self.n
-        x_nom, xl, xu = u_nom / sc, lo / sc, hi / sc
-        G = L * sc
-        worst = np.where(G > 0, G * xl, G * xu).sum(axis=1)
-        norms = np.linalg.norm(G, axis=1)
-        live = (worst < S) & (norms > 1e-12)
-        stuck = (norms <= 1e-12) & (S > 0)
-        G, S, distances, norms = G[live] / norms[live, None], S[live] / norms[live], distances[live], norms[live]
-        m, c = len(S), -(self.h * x_nom)
-        if m == 0:
-            return np.clip(u_nom, lo, hi), bool(stuck.any())
-        if np.all(np.where(G > 0, G * xu, G * xl).sum(axis=1) >= S):
-            x = self._piqp(self.h, c, G, S, xl, xu)
-            if x is not None:
-                return np.clip(x * sc, lo, hi), bool(stuck.any())
-        w = self.slack_weight * (self.d_ref / (self.d_ref + np.maximum(distances, 0.0))) ** 2 * norms ** 2
-        x = self._piqp(np.r_[self.h, 2.0 * w], np.r_[c, np.zeros(m)], np.hstack([G, np.eye(m)]), S,
-                       np.r_[xl, np.zeros(m)], np.r_[xu, np.full(m, np.inf)])
-        if x is not None:
-            return np.clip(x[:n] * sc, lo, hi), True
-        g = G[int(np.argmin(distances))]
-        return np.where(g > 1e-9, hi, np.where(g < -1e-9, lo, np.clip(u_nom, lo, hi))), True
+    _qp = _piqp
+
+    @staticmethod
+    def _relaxed_qp(h, c, G, S, xl, xu, w):
+        m, n = G.shape
+        x = PiqpMultiRowQP._piqp(np.r_[h, 2.0 * w], np.r_[c, np.zeros(m)], np.hstack([G, np.eye(m)]), S,
+                                 np.r_[xl, np.zeros(m)], np.r_[xu, np.full(m, np.inf)])
+        return None if x is None else x[:n]
 
 
 def posed_qps(case_name: str, tau: float, robot: RobotModel) -> list[list[np.ndarray]]:

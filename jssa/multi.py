@@ -101,7 +101,7 @@ class MultiRowQP:
         self.d_ref = d_ref
 
     def solve(self, u_nom, L: np.ndarray, S: np.ndarray, distances: np.ndarray, lo, hi) -> tuple[np.ndarray, bool]:
-        sc, n = self.scale, self.n
+        sc = self.scale
         x_nom, xl, xu = u_nom / sc, lo / sc, hi / sc
         G = L * sc
         # rows that hold over the whole box constrain nothing; rows the arm cannot change hold or not
@@ -116,20 +116,32 @@ class MultiRowQP:
             return np.clip(u_nom, lo, hi), bool(stuck.any())
         best = np.where(G > 0, G * xu, G * xl).sum(axis=1)
         if np.all(best >= S):  # each row alone can be met: try them all together
-            x, status = dual_active_set(self.h, c, *with_box(G, S, xl, xu))
-            if status == SOLVED:
+            x = self._qp(self.h, c, G, S, xl, xu)
+            if x is not None:
                 return np.clip(x * sc, lo, hi), bool(stuck.any())
         # relaxed: one slack per row (in the units of S: phi rho), the closer pairs dearer to relax
         w = self.slack_weight * (self.d_ref / (self.d_ref + np.maximum(distances, 0.0))) ** 2 * norms ** 2
-        Gr = np.vstack([np.hstack([G, np.eye(m)]), np.hstack([np.zeros((m, n)), np.eye(m)])])  # rows; s >= 0
-        x, status = dual_active_set(np.r_[self.h, 2.0 * w], np.r_[c, np.zeros(m)],
-                                    *with_box(Gr, np.r_[S, np.zeros(m)], xl, xu))
-        if status == SOLVED:
-            return np.clip(x[:n] * sc, lo, hi), True
+        x = self._relaxed_qp(self.h, c, G, S, xl, xu, w)
+        if x is not None:
+            return np.clip(x * sc, lo, hi), True
         # no solution found: push the closest pair's row as far as U allows; a joint the row does
         # not depend on (|G| ~ 0: its sign is round-off) keeps its nominal
         g = G[int(np.argmin(distances))]
         return np.where(g > 1e-9, hi, np.where(g < -1e-9, lo, np.clip(u_nom, lo, hi))), True
+
+    @staticmethod
+    def _qp(h, c, G, S, xl, xu) -> np.ndarray | None:
+        """min 1/2 x' diag(h) x + c' x s.t. G x >= S, xl <= x <= xu; None when not solved."""
+        x, status = dual_active_set(h, c, *with_box(G, S, xl, xu))
+        return x if status == SOLVED else None
+
+    @staticmethod
+    def _relaxed_qp(h, c, G, S, xl, xu, w) -> np.ndarray | None:
+        """The same with a slack s_i >= 0 per row, G x + s >= S, costing w_i s_i^2: x, or None."""
+        m, n = G.shape
+        Gr = np.vstack([np.hstack([G, np.eye(m)]), np.hstack([np.zeros((m, n)), np.eye(m)])])  # rows; s >= 0
+        x, status = dual_active_set(np.r_[h, 2.0 * w], np.r_[c, np.zeros(m)], *with_box(Gr, np.r_[S, np.zeros(m)], xl, xu))
+        return x[:n] if status == SOLVED else None
 
 
 class MultiJSSAFilter(JSSAFilter):
