@@ -14,9 +14,10 @@ that never plans) and keeps the loop alive; the error is kept for the GUI and pa
 the GUI (`submit`: plain data, `SetSafety`, `SetTask`, `SetPaused`, `Reset`, so they can go to a
 loop in another process, app.loop_process) run on this thread between two ticks, so the
 controller is only ever touched by this thread, and `applied` (the settings the running
-controller applies, in every TickRecord) is the only copy of the settings the other threads read. `swap_at_rest` changes the controller
-while the arm moves (another number of people): the running one brings the arm to a bounded-jerk
-stop, still filtering, and the new one takes over from rest at that posture with the same task.
+controller applies, in every TickRecord) is the only copy of the settings the other threads
+read. `swap_at_rest` changes the controller while the arm moves (another number of people): the
+running one brings the arm to a bounded-jerk stop, still filtering, and the new one takes over
+from rest at that posture with the same task.
 """
 
 from __future__ import annotations

@@ -234,6 +234,8 @@ def _child(conn, raw, builder: ControllerBuilder, recipe: Recipe, task: str, tau
                 item = ("status", _status(loop))
             if item is None:
                 return
+            if item[0] in ("tick", "fault"):  # the loop's status with it, built here, off the control thread
+                item = (*item, _status(loop))
             try:
                 conn.send(item)
             except (OSError, ValueError):  # the server's end is gone
@@ -256,7 +258,7 @@ def _child(conn, raw, builder: ControllerBuilder, recipe: Recipe, task: str, tau
         return
     if follow:
         people.follow(recipe.scenario, 0.0, 0)
-    loop.sink = lambda item: out.put(("tick" if isinstance(item, TickRecord) else "fault", item, _status(loop)))
+    loop.sink = lambda item: out.put(("tick" if isinstance(item, TickRecord) else "fault", item))
     signal.signal(signal.SIGTERM, _terminated)  # (killed alone: stop as when the server is gone)
     out.put(("ready", _status(loop)))
 

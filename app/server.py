@@ -162,7 +162,7 @@ class DemoApp:
             from .loop_process import ProcessLoop
 
             self.loop = ProcessLoop(self.builder, Recipe(scenario, algorithm, params, mode), self.people,
-                                    self.publisher.put, task=scenario.task, follow=bool(cfg.scenario) and self.receiver is None,
+                                    self.publisher.put, task=scenario.task, follow=bool(cfg.scenario),
                                     tracking_timeout=cfg.human_timeout if self.receiver is not None else math.inf,
                                     stream=(cfg.stream_motion, cfg.stream_lookahead) if self.streaming else None)
         elif cfg.stream_motion is None:
