@@ -14,7 +14,7 @@ from .geometry import CriticalPair, DistanceModel, Obstacle, human_index
 from .compiled import BACKENDS, SerialChain, available as compiled_available
 from .filters import controller_filter
 from .guard import GuardParams, default_params, receiving_hand_id
-from .human import HumanPose, HumanShape, VelocityEstimator, human_capsules
+from .human import HumanPose, HumanShape, PeopleEstimate
 from .jpc import JerkBuffer, JerkPlanner, Plan, PlanningError
 from .robot import RobotModel
 from .safety import FilterInput, IndexParams, InvalidParameter
@@ -126,7 +126,13 @@ class Controller:
                                                                   self.config.paper)
         self._use_filter(*self._make_filter(self.config.algorithm, self.config.params, self.config.constraints))
         self.buffer = JerkBuffer(robot.nq)
-        self.velocity = VelocityEstimator()
+        if self.chain is not None:   # the people's capsules and velocity, and the integration (1), compiled
+            from . import compiled_step
+            self.humans = compiled_step.CompiledPeople(self.human_shape, people, clip)
+            self._integrate = compiled_step.step_joints
+        else:
+            self.humans = PeopleEstimate(self.human_shape, people, clip)
+            self._integrate = None
         self.start = robot.home.copy() if start is None else np.asarray(start, dtype=float)
         self.reset()
 
@@ -200,7 +206,7 @@ class Controller:
         self.k = 0
         self.buffer.clear()
         self.filter.reset()
-        self.velocity.reset()
+        self.humans.reset()
         self.was_active = False
         self.host_due: float | None = 0.0
         self.triggers = 0
@@ -273,7 +279,7 @@ class Controller:
             if count < cfg.reacquire_ticks:
                 self.refused_poses += 1
                 return False
-            self.velocity.reset()
+            self.humans.reset()
         self._jumped[p] = None
         self._poses[p] = pose
         return True
@@ -309,15 +315,9 @@ class Controller:
         pose = poses[0]  # the handover goes to the first person's right hand
         hand = None if pose.right_hand is None else np.asarray(pose.right_hand, dtype=float)
 
-        # human: capsules and the velocity of their endpoints (for the prediction (4))
-        if self.people == 1:
-            segments = human_capsules(pose, self.human_shape)
-        else:
-            segments = np.concatenate([human_capsules(p, self.human_shape) for p in poses])
-        vel = self.velocity.update(segments, tau)
-        if self.config.human_velocity_clip is not None:  # the original's +-0.1 m/s per axis
-            c = self.config.human_velocity_clip
-            vel = np.minimum(np.maximum(vel, -c), c)
+        # human: capsules and the velocity of their endpoints (for the prediction (4); clipped per
+        # axis to the original's +-0.1 m/s with `human_velocity_clip`)
+        segments, vel = self.humans(poses, tau)
         v_hand = vel[2, 1]
         hand_speed = math.sqrt(float(v_hand @ v_hand))  # |v| (np.linalg.norm: the same sum, slower)
 
@@ -388,7 +388,10 @@ class Controller:
         action = out.active or braked
         t2 = time.perf_counter()
 
-        self.q, self.dq, self.ddq = step_joints(self.q, self.dq, self.ddq, u, tau)
+        if self._integrate is None:
+            self.q, self.dq, self.ddq = step_joints(self.q, self.dq, self.ddq, u, tau)
+        else:
+            self.q, self.dq, self.ddq = self._integrate(self.q, self.dq, self.ddq, u, tau)
 
         if action:
             self._plan_disturbed = True

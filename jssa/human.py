@@ -136,3 +136,36 @@ class VelocityEstimator:
         raw *= alpha
         self.velocity += raw
         return self.velocity
+
+
+class PeopleEstimate:
+    """Each tick's capsules of every person, stacked (6 p, 2, 3) (m), and the velocity of their
+    endpoints (m/s) for the prediction (4): `human_capsules` of each pose and a
+    `VelocityEstimator` over them. `clip` (m/s): each axis of the velocity clipped to +-clip (the
+    original code's 0.1); None: the estimate as it is. The compiled backend's is
+    `jssa.compiled_step.CompiledPeople`."""
+
+    def __init__(self, shape: HumanShape, people: int, clip: float | None = None,
+                 estimator: VelocityEstimator | None = None):
+        self.shape, self.people, self.clip = shape, people, clip
+        self.estimator = estimator or VelocityEstimator()
+
+    def reset(self) -> None:
+        """Forget the last sample: the next one gives zero velocity."""
+        self.estimator.reset()
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """The estimate after the last sample (6 p, 2, 3), before the clip (m/s)."""
+        return self.estimator.velocity
+
+    def __call__(self, poses: list[HumanPose], dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(capsules, their endpoints' velocity) for this tick's poses, taken dt (s) after the last."""
+        if len(poses) == 1:
+            segments = human_capsules(poses[0], self.shape)
+        else:
+            segments = np.concatenate([human_capsules(p, self.shape) for p in poses])
+        vel = self.estimator.update(segments, dt)
+        if self.clip is not None:
+            vel = np.minimum(np.maximum(vel, -self.clip), self.clip)
+        return segments, vel

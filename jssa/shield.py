@@ -63,6 +63,10 @@ class BrakingShield:
         self.amax, self.jmax = lim.acceleration, lim.jerk
         self.reach_list, self.amax_list, self.jmax_list = self.reach.tolist(), self.amax.tolist(), self.jmax.tolist()
         self.brakes = 0    # ticks on which the shield replaced the filter's command
+        self._choice = None
+        if self.kernels is not None:   # the whole choice of `__call__` in one kernel a tick
+            from .compiled_step import CompiledShieldChoice
+            self._choice = CompiledShieldChoice(self)
 
     def segments(self, qs: np.ndarray) -> np.ndarray:
         """World endpoints of the movable capsules at each posture of qs (m x n): (m, c, 2, 3)."""
@@ -154,6 +158,10 @@ class BrakingShield:
         standing inside the arm let it back out of their body into their arm (campaign episode
         893 at 1.6 m/s)."""
         q, dq, ddq = x_k
+        if self._choice is not None:
+            u, braked = self._choice(q, dq, ddq, u, lo, hi, human_segments, human_velocity, d_person)
+            self.brakes += braked
+            return u, braked
         tau = self.tau
         need = self.d_min + self.margin
         v_human = math.sqrt(float(np.vecdot(human_velocity, human_velocity).max()))

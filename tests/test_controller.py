@@ -306,7 +306,7 @@ def test_a_human_path_that_teleports_does_not_kick_the_velocity_estimate(robot):
     speeds = []
     for k in range(int(round(2.0 / ctrl.config.tau))):
         ctrl.step(sc.human_pose(k * ctrl.config.tau))
-        speeds.append(np.abs(ctrl.velocity.velocity).max())
+        speeds.append(np.abs(ctrl.humans.velocity).max())
     assert max(speeds) < 1e-9          # the person never moved but for the jump
 
 
@@ -320,7 +320,7 @@ def test_a_confirmed_jump_restarts_the_velocity_estimate_even_below_the_estimato
     for _ in range(ctrl.config.reacquire_ticks + 3):
         ctrl.step(HumanPose(1.8, 0.0, np.pi))
     assert ctrl.refused_poses == ctrl.config.reacquire_ticks - 1
-    assert np.abs(ctrl.velocity.velocity).max() < 1e-9
+    assert np.abs(ctrl.humans.velocity).max() < 1e-9
 
 
 def test_lost_tracking_stops_the_arm_with_bounded_jerk_and_it_resumes_when_poses_return(robot):

@@ -865,16 +865,16 @@ def test_tick_exception_stops_the_arm_with_bounded_jerk_and_reset_resumes():
         (faults if isinstance(item, FaultEvent) else records).append(item)
 
     loop = ControlLoop(ctrl, human, sink, task="waypoints")
-    real_update = ctrl.velocity.update   # (called on every tick, whichever path the filter takes)
+    real_humans = ctrl.humans   # (called on every tick, whichever path the filter takes)
     calls = {"n": 0}
 
-    def failing_once(segments, tau):
+    def failing_once(poses, tau):
         calls["n"] += 1
         if calls["n"] == 100:
             raise FloatingPointError("injected fault")
-        return real_update(segments, tau)
+        return real_humans(poses, tau)
 
-    ctrl.velocity.update = failing_once
+    ctrl.humans = failing_once
     loop.start()
     try:
         deadline = time.monotonic() + 20
