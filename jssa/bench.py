@@ -11,7 +11,7 @@ IK, the plan check, the stop), are reported apart.
 
 The native floor is the time a safety step spends in native code, measured in that step
 (`NativeClock`): every call it makes to a numba kernel (`jssa.compiled`, `jssa.compiled_plan`,
-`jssa.compiled_qp`), to
+`jssa.compiled_qp`, `jssa.compiled_step`), to
 pinocchio's algorithms (coal's distances run inside them) and to piqp is timed where it is made,
 with the same calls between ticks: nothing replayed, and no call the step does not make.
 step / floor is what the Python around that code costs (the clock's own two reads a call count as
@@ -89,7 +89,7 @@ def case_scenario(name: str, case: Case) -> Scenario:
 class NativeClock:
     """While installed (`with NativeClock() as clock:`), `clock.total` accumulates the seconds
     spent in native calls made from Python: each numba kernel of jssa.compiled,
-    jssa.compiled_plan and jssa.compiled_qp, pinocchio's kinematics, derivatives and distance algorithms, and piqp's
+    jssa.compiled_plan, jssa.compiled_qp and jssa.compiled_step, pinocchio's kinematics, derivatives and distance algorithms, and piqp's
     setup, update and solve. Install it after `jssa.compiled.warm_up()`: a kernel compiled while
     it is installed would see the timing wrappers as its callees."""
 
@@ -111,9 +111,9 @@ class NativeClock:
     def __enter__(self) -> "NativeClock":
         from numba.core.registry import CPUDispatcher
 
-        from . import compiled, compiled_plan, compiled_qp
+        from . import compiled, compiled_plan, compiled_qp, compiled_step
 
-        targets = [(m, n) for m in (compiled, compiled_plan, compiled_qp) for n, v in vars(m).items()
+        targets = [(m, n) for m in (compiled, compiled_plan, compiled_qp, compiled_step) for n, v in vars(m).items()
                    if isinstance(v, CPUDispatcher)]
         targets += [(pin, n) for n in self.PINOCCHIO] + [(piqp.DenseSolver, n) for n in self.PIQP]
         for owner, name in targets:

@@ -147,13 +147,13 @@ class Controller:
         constraints = constraints or cfg.constraints
         paper = cfg.paper if paper is None else paper
         if paper != cfg.paper:  # the guard leaves the pairs of the fixed base with a fixture out
-            old = (self.distance, self._person_pairs, cfg.paper)
+            old = (self.distance, self._person_pairs, self._not_hand_pair, cfg.paper)
             cfg.paper = paper
             self._build_distance()
             try:
                 new = self._make_filter(name, params, constraints)
             except Exception:
-                self.distance, self._person_pairs, cfg.paper = old
+                self.distance, self._person_pairs, self._not_hand_pair, cfg.paper = old
                 raise
         else:
             new = self._make_filter(name, params, constraints)
@@ -166,6 +166,7 @@ class Controller:
         self.distance = DistanceModel(self.robot, self.human_shape.radii, self.obstacles, self.people,
                                       static_fixture_pairs=self.config.paper, chain=self.chain)
         self._person_pairs = self.distance.person_pair & self.distance.movable_pair
+        self._not_hand_pair = self.distance.pair_human_row != human_index(receiving_hand_id())
 
     def _make_filter(self, name: str, params: IndexParams, constraints: str):
         """(filter, shield) by the rule of `jssa.filters.controller_filter` (the shield None
@@ -267,8 +268,9 @@ class Controller:
         `max_jump` unless the next `reacquire_ticks` samples confirm it (then it is the person's
         new place). Returns whether the sample was taken; a refused one is counted."""
         cfg = self.config
-        vals = [pose.x, pose.y, pose.yaw] + ([] if pose.right_hand is None else np.ravel(pose.right_hand).tolist())
-        if len(vals) not in (3, 6) or not all(map(math.isfinite, map(float, vals))):
+        hand = () if pose.right_hand is None else np.ravel(pose.right_hand).tolist()
+        if (len(hand) not in (0, 3) or not (math.isfinite(pose.x) and math.isfinite(pose.y) and math.isfinite(pose.yaw))
+                or not all(map(math.isfinite, hand))):
             self.refused_poses += 1
             return False
         last = self._poses[p]
@@ -387,6 +389,7 @@ class Controller:
             u, braked = self.shield(self._x_k, out.u, *bounds, segments, vel, pair.distance)
         action = out.active or braked
         t2 = time.perf_counter()
+        d_pairs = self.distance.person_distances()   # every robot x person pair at x_k (m)
 
         if self._integrate is None:
             self.q, self.dq, self.ddq = step_joints(self.q, self.dq, self.ddq, u, tau)
@@ -406,7 +409,7 @@ class Controller:
             if replan:
                 self._replan_pending = False
             # (someone within d_min already: no plan from a moving arm, it comes to rest first)
-            inside = self._someone_inside()
+            inside = self._someone_inside(d_pairs)
             rolling = action and not inside and self.k - self._last_host_plan >= self.config.guard.replan_ticks
             if (replan or rolling) and self.host_due is None and not lost and not inside:
                 # go on toward the goal from where the arm is: the host plans again from this
@@ -428,7 +431,7 @@ class Controller:
         self.was_active = action
         if out.infeasible:
             self.infeasible_count += 1
-        d_person, violation = self._who_moved(segments, vel)
+        d_person, violation = self._who_moved(d_pairs, segments, vel)
         self.k += 1
         return Tick(
             k=self.k - 1, t=t, q=self.q, dq=self.dq, ddq=self.ddq, u_nominal=u_nom, u=u, pair=pair,
@@ -439,16 +442,18 @@ class Controller:
             violation=violation, braked=braked,
         )
 
-    def _someone_inside(self) -> bool:
+    def _someone_inside(self, d: np.ndarray | None = None) -> bool:
         """Whether some person (the receiving hand of a handover aside) was within d_min of the arm
-        at the last critical pair: then no new plan moves the arm (it rests until they are out;
-        the rows still act), where a plan from a moving arm or one that keeps only the closest
-        pair's distance can push the arm into another part of a person it is inside of."""
-        if self.distance._distances is None:
-            return False
-        d = self.distance.person_distances()
+        at the last critical pair (`d`: its person distances, m, when the caller has them): then no
+        new plan moves the arm (it rests until they are out; the rows still act), where a plan
+        from a moving arm or one that keeps only the closest pair's distance can push the arm into
+        another part of a person it is inside of."""
+        if d is None:
+            if self.distance._distances is None:
+                return False
+            d = self.distance.person_distances()
         if self.task.name == "handover":  # the receiving hand is the goal, not a person in the way
-            d = d[self.distance.pair_human_row != human_index(receiving_hand_id())]
+            d = d[self._not_hand_pair]
         return float(d.min()) < self.config.params.d_min
 
     def _plan_is_clear(self, plan: Plan, segments: np.ndarray) -> bool:
@@ -460,11 +465,11 @@ class Controller:
         enough = min(need, now - 1e-3)
         return self.shield.plan_clearance(self.state, plan.jerks, segments, goal_row=goal_row, enough=enough) >= enough
 
-    def _who_moved(self, segments: np.ndarray, vel: np.ndarray) -> tuple[float, int]:
+    def _who_moved(self, d: np.ndarray, segments: np.ndarray, vel: np.ndarray) -> tuple[float, int]:
         """The closest robot x person distance at x_k (m) and, below d_min, who moved into whom:
         ROBOT_CAUSED when the robot's point of some pair below d_min moves toward that person
-        faster than ROBOT_SPEED_TOWARD (the state of the same x_k), else HUMAN_CAUSED."""
-        d = self.distance.person_distances()
+        faster than ROBOT_SPEED_TOWARD (the state of the same x_k), else HUMAN_CAUSED. `d`: every
+        robot x person pair's distance at x_k (m)."""
         d_person = float(d.min())
         d_min = self.config.params.d_min
         if not d_person < d_min:
