@@ -626,10 +626,12 @@ def _stopping_distance(v, a, A, J):
 
 @njit(cache=True, nogil=True)
 def _clearance(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, movable, robot_radii, qs, times, segs, vels,
-               h_radii, use_velocity, per_h):
+               h_radii, use_velocity, per_h, cap):
     """`BrakingShield.clearance`: the smallest movable-capsule x person surface distance over the
     postures qs at the times, the people held still and (use_velocity) moved on at vels; per_h
-    (n_h,) receives the smallest per person capsule."""
+    (n_h,) receives the smallest per person capsule. Distances of `cap` (m) or more are reported as
+    cap, and a pair whose axes' midpoints are that far apart beyond their half lengths is not
+    computed (cap = inf: every distance exact)."""
     nj = parent.shape[0]
     R = np.empty((nj, 3, 3))
     O = np.empty((nj, 3))
@@ -650,23 +652,34 @@ def _clearance(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, movable, robo
             _mv(R[k], cap_ends[c, 1], b)
             a += O[k]
             b += O[k]
+            half_a = 0.5 * math.sqrt((b[0] - a[0]) ** 2 + (b[1] - a[1]) ** 2 + (b[2] - a[2]) ** 2)
             for h in range(segs.shape[0]):
-                d = _segment_distance(a, b, segs[h, 0], segs[h, 1]) - robot_radii[i] - h_radii[h]
-                if use_velocity:
+                for moved in range(2 if use_velocity else 1):
                     for x in range(3):
-                        ha[x] = segs[h, 0, x] + times[s] * vels[h, 0, x]
-                        hb[x] = segs[h, 1, x] + times[s] * vels[h, 1, x]
-                    d = min(d, _segment_distance(a, b, ha, hb) - robot_radii[i] - h_radii[h])
-                per_h[h] = min(per_h[h], d)
-                worst = min(worst, d)
+                        ha[x] = segs[h, 0, x] + (times[s] * vels[h, 0, x] if moved else 0.0)
+                        hb[x] = segs[h, 1, x] + (times[s] * vels[h, 1, x] if moved else 0.0)
+                    d = cap
+                    if cap < math.inf:   # |midpoints| - half lengths - radii bounds the distance below
+                        m2 = 0.0
+                        l2 = 0.0
+                        for x in range(3):
+                            m2 += (0.5 * (a[x] + b[x] - ha[x] - hb[x])) ** 2
+                            l2 += (hb[x] - ha[x]) ** 2
+                        if math.sqrt(m2) - half_a - 0.5 * math.sqrt(l2) - robot_radii[i] - h_radii[h] - 1e-9 < cap:
+                            d = min(_segment_distance(a, b, ha, hb) - robot_radii[i] - h_radii[h], cap)
+                    else:
+                        d = _segment_distance(a, b, ha, hb) - robot_radii[i] - h_radii[h]
+                    per_h[h] = min(per_h[h], d)
+                    worst = min(worst, d)
     return worst
 
 
 @njit(cache=True, nogil=True)
 def _brake_clearance(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, movable, robot_radii, reach, amax, jmax,
-                     fractions, q, dq, ddq, segs, vels, h_radii, d_person, v_human, need, per_h):
+                     fractions, q, dq, ddq, segs, vels, h_radii, d_person, v_human, need, per_h, cap):
     """`BrakingShield.brake_clearance`: the clearance along the brake from (q, dq, ddq), inf when
-    it cannot come near `need`; per_h (n_h,) the same per person capsule."""
+    it cannot come near `need`; per_h (n_h,) the same per person capsule; distances of `cap` or
+    more reported as cap (`_clearance`)."""
     n = q.shape[0]
     sign = np.empty(n)
     an = np.empty(n)
@@ -693,7 +706,7 @@ def _brake_clearance(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, movable
         for j in range(n):
             qs[s, j] = _brake_position(q[j], dq[j], sign[j], an[j], t1[j], t2[j], t3[j], jmax[j], times[s])
     return _clearance(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, movable, robot_radii, qs, times, segs, vels,
-                      h_radii, True, per_h)
+                      h_radii, True, per_h, cap)
 
 
 @njit(cache=True, nogil=True)
@@ -846,7 +859,7 @@ class CompiledShieldKernels:
         vels = segs if human_velocity is None else np.ascontiguousarray(human_velocity, dtype=float)
         return _clearance(*self._chain_args, self.robot_radii, np.ascontiguousarray(qs, dtype=float),
                           np.asarray(times, dtype=float), segs, vels, np.asarray(human_radii, dtype=float),
-                          human_velocity is not None, np.empty(len(segs)))
+                          human_velocity is not None, np.empty(len(segs)), math.inf)
 
     def plan_clearance(self, x0, jerks, tau: float, every: int, human_segments, human_radii,
                        enough: float | None = None) -> float:
@@ -861,7 +874,7 @@ class CompiledShieldKernels:
         segs = np.ascontiguousarray(human_segments, dtype=float)
         return _brake_clearance(*self._chain_args, self.robot_radii, reach, amax, jmax, fractions, q, dq, ddq, segs,
                                 np.ascontiguousarray(human_velocity, dtype=float), np.asarray(human_radii, dtype=float),
-                                d_person, v_human, need, np.empty(len(segs)) if per_h is None else per_h)
+                                d_person, v_human, need, np.empty(len(segs)) if per_h is None else per_h, math.inf)
 
 
 # ---- the tool's position IK (jssa.robot.RobotModel.inverse_kinematics_position) --------------

@@ -1,7 +1,7 @@
 """The parts of `Controller.step` around the safety filter, compiled (numba), for the compiled
 backend: the people's capsules and the velocity estimate of their endpoints (`jssa.human`), the
-braking shield's choice (`jssa.shield.BrakingShield.__call__`) and the integration (1)
-(`jssa.dynamics.step_joints`).
+braking shield's choice (`jssa.shield.BrakingShield.__call__`), the integration (1)
+(`jssa.dynamics.step_joints`) and who moved into whom (`Controller._who_moved`).
 
 Each kernel takes its Python reference's steps in the same order, so they agree to round-off
 (`tests/test_compiled_step.py`); each is one call a tick, with the arrays it needs made once.
@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from .compiled import _brake_clearance, njit
+from .compiled import _brake_clearance, _placements, njit
 from .human import RIGHT_ARM, HumanPose, HumanShape, VelocityEstimator
 from .shield import CAPSULE_TOLERANCE
 
@@ -189,7 +189,9 @@ def step_joints(q, dq, ddq, u, tau):
 def _shield_choice(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, movable, robot_radii, reach, amax, jmax,
                    fractions, need, tau, q, dq, ddq, u, lo, hi, segs, vels, h_radii, d_person):
     """`BrakingShield.__call__`: (the command, braked): u when the brake after it is clear (or
-    clearer, capsule by capsule, than braking now), else the brake's jerk clipped to [lo, hi]."""
+    clearer, capsule by capsule, than braking now), else the brake's jerk clipped to [lo, hi].
+    The clearances are capped at `need` (`_clearance`): every comparison below gives what the
+    exact ones give (a clearance at or above need passes each of them the same way)."""
     n = q.shape[0]
     v2 = 0.0
     for h in range(vels.shape[0]):
@@ -213,7 +215,8 @@ def _shield_choice(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, movable, 
     x = np.empty((3, n))
     _integrate(q, dq, ddq, u, tau, x)
     kept = _brake_clearance(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, movable, robot_radii, reach, amax,
-                            jmax, fractions, x[0], x[1], x[2], segs, vels, h_radii, d_person, v_human, need, kept_h)
+                            jmax, fractions, x[0], x[1], x[2], segs, vels, h_radii, d_person, v_human, need, kept_h,
+                            need)
     if kept >= need:
         return u.copy(), False
     brake = np.empty(n)
@@ -223,7 +226,7 @@ def _shield_choice(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, movable, 
     _integrate(q, dq, ddq, brake, tau, x)
     braking = _brake_clearance(parent, Rp, pp, axis, v_index, cap_joint, cap_ends, movable, robot_radii, reach, amax,
                                jmax, fractions, x[0], x[1], x[2], segs, vels, h_radii, d_person, v_human, need,
-                               brake_h)
+                               brake_h, need)
     if kept > braking:
         clearer = True
         for h in range(nh):
@@ -249,3 +252,57 @@ class CompiledShieldChoice:
         return _shield_choice(*self._args, q, dq, ddq, u, lo, hi, human_segments, human_velocity, self._radii,
                               float(d_person))
 
+
+
+# ---- who moved into whom (jssa.controller.Controller._who_moved) ------------------------------
+@njit(cache=True, nogil=True)
+def _robot_moves_toward(parent, Rp, pp, axis, v_index, support, cap_joint, pair_robot, rows, d, d_min, q, dq, speed):
+    """Whether the robot's point M of some pair below d_min (d, m) moves toward the pair's agent
+    point H faster than `speed` (m/s) at (q, dq): v_M . (H - M) / |H - M| > speed, with
+    v_M = sum_j (z_j x (M - o_j)) dq_j over the joints j that move M's body; rows: the pair
+    table's [d, M, H, ...] of every pair."""
+    nj = parent.shape[0]
+    R = np.empty((nj, 3, 3))
+    O = np.empty((nj, 3))
+    rot = np.empty((2, 3, 3))
+    placed = False
+    for k in range(d.shape[0]):
+        if not d[k] < d_min:
+            continue
+        m0, m1, m2 = rows[k, 1], rows[k, 2], rows[k, 3]
+        t0, t1, t2 = rows[k, 4] - m0, rows[k, 5] - m1, rows[k, 6] - m2
+        norm = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+        if norm < 1e-9:
+            continue
+        if not placed:
+            _placements(parent, Rp, pp, axis, v_index, q, R, O, rot)
+            placed = True
+        body = cap_joint[pair_robot[k]]
+        v0 = v1 = v2 = 0.0
+        for j in range(1, nj):
+            if not support[j, body]:
+                continue
+            z0 = R[j, 0, 0] * axis[j, 0] + R[j, 0, 1] * axis[j, 1] + R[j, 0, 2] * axis[j, 2]
+            z1 = R[j, 1, 0] * axis[j, 0] + R[j, 1, 1] * axis[j, 1] + R[j, 1, 2] * axis[j, 2]
+            z2 = R[j, 2, 0] * axis[j, 0] + R[j, 2, 1] * axis[j, 1] + R[j, 2, 2] * axis[j, 2]
+            r0, r1, r2 = m0 - O[j, 0], m1 - O[j, 1], m2 - O[j, 2]
+            w = dq[v_index[j]]
+            v0 += (z1 * r2 - z2 * r1) * w
+            v1 += (z2 * r0 - z0 * r2) * w
+            v2 += (z0 * r1 - z1 * r0) * w
+        if (v0 * t0 + v1 * t1 + v2 * t2) / norm > speed:
+            return True
+    return False
+
+
+class CompiledWhoMoved:
+    """`Controller._who_moved`'s test in one kernel (`_robot_moves_toward`) on the pair table's
+    rows of the tick's compiled critical pair: `(rows, d, d_min, q, dq, speed) -> bool`."""
+
+    def __init__(self, chain, pair_robot: np.ndarray):
+        c = chain
+        self._args = (c.parent, c.R_placement, c.p_placement, c.axis, c.v_index, c.support, c.capsule_joint,
+                      np.ascontiguousarray(pair_robot, dtype=np.int64))
+
+    def __call__(self, rows, d, d_min: float, q, dq, speed: float) -> bool:
+        return _robot_moves_toward(*self._args, rows, d, float(d_min), q, dq, float(speed))

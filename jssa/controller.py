@@ -147,13 +147,13 @@ class Controller:
         constraints = constraints or cfg.constraints
         paper = cfg.paper if paper is None else paper
         if paper != cfg.paper:  # the guard leaves the pairs of the fixed base with a fixture out
-            old = (self.distance, self._person_pairs, self._not_hand_pair, cfg.paper)
+            old = (self.distance, self._person_pairs, self._not_hand_pair, self._moves_toward, cfg.paper)
             cfg.paper = paper
             self._build_distance()
             try:
                 new = self._make_filter(name, params, constraints)
             except Exception:
-                self.distance, self._person_pairs, self._not_hand_pair, cfg.paper = old
+                self.distance, self._person_pairs, self._not_hand_pair, self._moves_toward, cfg.paper = old
                 raise
         else:
             new = self._make_filter(name, params, constraints)
@@ -167,6 +167,10 @@ class Controller:
                                       static_fixture_pairs=self.config.paper, chain=self.chain)
         self._person_pairs = self.distance.person_pair & self.distance.movable_pair
         self._not_hand_pair = self.distance.pair_human_row != human_index(receiving_hand_id())
+        self._moves_toward = None   # who moved, compiled: on the pair rows of a compiled critical pair
+        if self.chain is not None:
+            from .compiled_step import CompiledWhoMoved
+            self._moves_toward = CompiledWhoMoved(self.chain, self.distance.pair_robot)
 
     def _make_filter(self, name: str, params: IndexParams, constraints: str):
         """(filter, shield) by the rule of `jssa.filters.controller_filter` (the shield None
@@ -474,6 +478,17 @@ class Controller:
         d_min = self.config.params.d_min
         if not d_person < d_min:
             return d_person, NO_VIOLATION
+        rows = self.distance.compiled_rows
+        if self._moves_toward is not None and rows is not None:
+            moved = self._moves_toward(rows, d, d_min, self._x_k[0], self._x_k[1], ROBOT_SPEED_TOWARD)
+        else:
+            moved = self._robot_moves_toward(d, segments, vel)
+        return d_person, ROBOT_CAUSED if moved else HUMAN_CAUSED
+
+    def _robot_moves_toward(self, d: np.ndarray, segments: np.ndarray, vel: np.ndarray) -> bool:
+        """`_who_moved`'s test, the reference: whether the robot's point of some pair below d_min
+        moves toward that person faster than ROBOT_SPEED_TOWARD at x_k."""
+        d_min = self.config.params.d_min
         q, dq, ddq = self._x_k
         for k in np.flatnonzero(d < d_min).tolist():
             pair = self.distance.pair(k, segments, vel)
@@ -483,5 +498,5 @@ class Controller:
                 continue
             pk = self.robot.point_kinematics(q, dq, ddq, pair.joint_id, pair.point_in_joint)
             if float(pk.v @ toward) / norm > ROBOT_SPEED_TOWARD:
-                return d_person, ROBOT_CAUSED
-        return d_person, HUMAN_CAUSED
+                return True
+        return False

@@ -337,6 +337,12 @@ class DistanceModel:
         self._compiled = rows
         self._closest = k
 
+    @property
+    def compiled_rows(self) -> np.ndarray | None:
+        """Every pair's [d, M, H, t, E] (`jssa.compiled.PairTable`) of the last `critical_pair`
+        call when the kernels found it (None when coal did)."""
+        return self._compiled
+
     def distances(self) -> np.ndarray:
         """The surface distance of every pair (m), from the last `critical_pair` call (read once
         per call; do not change the array)."""

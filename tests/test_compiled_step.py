@@ -99,3 +99,55 @@ def test_the_compiled_shield_chooses_as_the_reference_does(robot, shape, rng):
         seen[bool(a_b)] += 1
     assert seen[True] >= 10 and seen[False] >= 10
     assert fast.brakes == ref.brakes == seen[True]
+
+
+def test_who_moved_compiled_is_the_reference_s_on_every_tick_below_d_min(robot):
+    """The shipped scenarios under the paper's filter, the guard and no filter at all (the arm
+    then drives into the person): on every tick with a person pair below d_min, the compiled test
+    of who moved gives the reference's answer, and both answers occur."""
+    from jssa.guard import default_params
+    from jssa.scenario import load_scenario
+    from jssa.simulation import controller_for
+
+    answers = {True: 0, False: 0}
+    for name in ("approach_retreat", "pick_place", "handover"):
+        for algo, paper in (("jssa", True), ("jssa", False), ("none", False)):
+            sc = load_scenario(name)
+            ctrl = controller_for(sc, robot, algo, default_params(algo, paper), 0.008, paper=paper)
+            d_min = ctrl.config.params.d_min
+            for k in range(int(round(sc.duration / 0.008))):
+                tick = ctrl.step(sc.human_pose(k * 0.008))
+                d = ctrl.distance.person_distances()
+                if not d.min() < d_min:
+                    continue
+                q, dq, _ = ctrl._x_k
+                fast = ctrl._moves_toward(ctrl.distance.compiled_rows, d, d_min, q, dq, 0.05)
+                ref = ctrl._robot_moves_toward(d, tick.human_segments, ctrl.humans.velocity)
+                assert fast == ref, (name, paper, k)
+                answers[ref] += 1
+    assert answers[True] >= 5 and answers[False] >= 5, answers
+
+
+def test_a_capped_clearance_is_the_exact_one_cut_at_the_cap(robot, shape, rng):
+    """`jssa.compiled._clearance` with a cap (the shield's d_min + margin) gives min(exact, cap),
+    overall and per person capsule, for people near and far, still and moving."""
+    chain = compiled.SerialChain.from_robot(robot)
+    dm = DistanceModel(robot, shape.radii)
+    k = compiled.CompiledShieldKernels(chain, np.flatnonzero(dm.movable))
+    below = 0
+    for _ in range(200):
+        qs = robot.home + rng.uniform(-0.8, 0.8, (6, 6))
+        times = np.linspace(0.0, 0.4, 6)
+        seg = human_capsules(HumanPose(rng.uniform(0.2, 1.2), rng.uniform(-0.6, 0.6), rng.uniform(-np.pi, np.pi)),
+                             shape)
+        vel = rng.normal(scale=0.5, size=seg.shape)
+        cap = rng.uniform(0.02, 0.3)
+        exact_h, capped_h = np.empty(len(seg)), np.empty(len(seg))
+        exact = compiled._clearance(*k._chain_args, k.robot_radii, qs, times, seg, vel, dm.human_radii, True, exact_h,
+                                    np.inf)
+        capped = compiled._clearance(*k._chain_args, k.robot_radii, qs, times, seg, vel, dm.human_radii, True,
+                                     capped_h, cap)
+        assert capped == pytest.approx(min(exact, cap), abs=1e-12)
+        np.testing.assert_allclose(capped_h, np.minimum(exact_h, cap), rtol=0, atol=1e-12)
+        below += int((exact_h < cap).sum())
+    assert below >= 100     # capsules below the cap were seen, not only far ones
