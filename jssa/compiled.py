@@ -1227,15 +1227,16 @@ class SinglePairTick:
         self.chain, self.distance, self.filter, self.row, self.box = chain, distance, jssa_filter, row, box
         self._table = t = distance._pair_table
         self._args = t.tick_args
+        self._consts = (distance.human_radii, t.every_pair, row.P, row.credit_robot, row.rate_closing, box.jmax,
+                        box.amax, box.C)   # (the kernel's arguments after the tick's own)
         self.n = chain.nv
 
     def __call__(self, q, dq, ddq, u_nom, human_segments, human_velocity):
-        dm, f, n = self.distance, self.filter, self.n
-        rows, out = _single_pair_tick(*self._args, q, dq, ddq, u_nom, human_segments, human_velocity, dm.human_radii,
-                                      self._table.every_pair, self.row.P, self.row.credit_robot, self.row.rate_closing,
-                                      self.box.jmax, self.box.amax, self.box.C)
+        dm, n = self.distance, self.n
+        rows, out = _single_pair_tick(*self._args, q, dq, ddq, u_nom, human_segments, human_velocity, *self._consts)
         e = 4 * n + 7
         if out[e] == -1.0:   # coal answers a box pair: the pieces
+            f = self.filter
             pair = dm.critical_pair(human_segments, human_velocity, q=q)
             bounds = self.box(q, dq, ddq)
             return pair, f(q, dq, ddq, u_nom, pair, bounds=bounds), bounds
@@ -1243,6 +1244,7 @@ class SinglePairTick:
         S, phi, d_dot, d_ddot = out[n:n + 4].tolist()
         flags, rel_v, rel_a = out[4 * n + 4:e].tolist()
         lo, hi = out[n + 4:2 * n + 4], out[2 * n + 4:3 * n + 4]
+        f = self.filter
         d = pair.distance
         if flags % 2.0 == 1.0:    # the nominal clipped to U keeps the constraint
             return pair, FilterOutput(out[3 * n + 4:4 * n + 4], flags == 3.0, False, d, d_dot, d_ddot, phi, rel_v,

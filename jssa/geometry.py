@@ -326,8 +326,9 @@ class DistanceModel:
         k = int(closest[0])
         self.take_compiled(rows, k)
         link, agent, joint, radius = self._pair_fixed[k]
-        return CriticalPair(rows[k, 0].item(), link, agent, joint, rows[k, 8:11], rows[k, 1:4], rows[k, 4:7],
-                            closest[1:4], radius, closest[4:7], closest[7:10])
+        r = rows[k]
+        return CriticalPair(float(r[0]), link, agent, joint, r[8:11], r[1:4], r[4:7], closest[1:4], radius,
+                            closest[4:7], closest[7:10])
 
     def take_compiled(self, rows: np.ndarray, k: int) -> None:
         """The pairs of this tick as a compiled kernel found them (`jssa.compiled.PairTable`'s rows,
