@@ -6,9 +6,10 @@
 
 scaled as MultiRowQP (x = u / scale), the rows that hold over the whole box dropped and the rest
 normalised, and, when they cannot all be met, the relaxed QP with one slack per row weighted by
-how close its pair is. Each step of the active-set method solves the small system of the active
-constraints afresh (at most 6 + m of them). The Python MultiRowQP stays the reference
-(`--backend reference`); they agree to round-off (`tests/test_compiled.py`).
+how close its pair is. The kernel takes the reference's active-set steps, keeping a Cholesky
+factor of the active constraints' system from step to step (at most 6 + m of them) where the
+reference solves it afresh. The Python MultiRowQP stays the reference (`--backend reference`);
+they agree to round-off (`tests/test_compiled.py`).
 """
 
 from __future__ import annotations
@@ -18,13 +19,35 @@ import math
 import numpy as np
 
 from .compiled import njit
-from .multi import FEASIBLE, MAX_STEPS
+from .multi import FEASIBLE, HOLDS, MAX_STEPS
+
+
+@njit(cache=True, nogil=True)
+def _drop_row(Lc, q, j):
+    """The Cholesky factor of N H^-1 N' (lower, q x q in Lc) without active constraint j: its row
+    j removed, and the columns j.. rotated back to lower triangular (Givens rotations on the
+    right keep Lc Lc')."""
+    for i in range(j, q - 1):
+        for k in range(i + 2):
+            Lc[i, k] = Lc[i + 1, k]
+    for i in range(j, q - 1):
+        a, b = Lc[i, i], Lc[i, i + 1]
+        rr = math.sqrt(a * a + b * b)
+        c, s = a / rr, b / rr
+        for k in range(i, q - 1):
+            x, y = Lc[k, i], Lc[k, i + 1]
+            Lc[k, i] = c * x + s * y
+            Lc[k, i + 1] = c * y - s * x
+        Lc[i, i + 1] = 0.0
 
 
 @njit(cache=True, nogil=True)
 def _dual_active_set(h, c, A, b, x):
-    """`jssa.multi.dual_active_set`: writes the minimiser into x and returns its outcome (SOLVED 0,
-    INFEASIBLE 1, GAVE_UP 2)."""
+    """`jssa.multi.dual_active_set` by the same steps: writes the minimiser into x and returns its
+    outcome (SOLVED 0, INFEASIBLE 1, GAVE_UP 2). The dual step r solves (N H^-1 N') r = N H^-1 a
+    with a Cholesky factor of the active constraints' N H^-1 N' kept from step to step: a row
+    appended when a constraint joins (its last entry sqrt(a' z), the step's own), a row dropped
+    (`_drop_row`) when one leaves, where the reference solves the system afresh."""
     nv, nc = A.shape[1], A.shape[0]
     for i in range(nv):
         x[i] = -c[i] / h[i]
@@ -33,6 +56,9 @@ def _dual_active_set(h, c, A, b, x):
     is_active = np.zeros(nc, np.bool_)
     q = 0
     z = np.empty(nv)
+    Lc = np.zeros((nv, nv))
+    w = np.empty(nv)
+    r = np.empty(nv)
     for _ in range(MAX_STEPS):
         # the most violated constraint
         p, worst = -1, -FEASIBLE
@@ -43,25 +69,28 @@ def _dual_active_set(h, c, A, b, x):
                     s += A[k, i] * x[i]
                 if s < worst:
                     p, worst = k, s
-        if p < 0:
+        if p < 0:   # every inactive constraint holds: SOLVED, if the active ones still do (HOLDS)
+            for k in range(nc):
+                s = -b[k]
+                for i in range(nv):
+                    s += A[k, i] * x[i]
+                if s < -HOLDS:
+                    return 2
             return 0
         while True:  # step until constraint p holds (dropping blocking constraints on the way)
-            r = np.zeros(q)
-            if q > 0:
-                M = np.empty((q, q))
-                v = np.empty(q)
-                for a in range(q):
-                    ka = active[a]
-                    v[a] = 0.0
-                    for i in range(nv):
-                        v[a] += A[ka, i] * A[p, i] / h[i]
-                    for e in range(q):
-                        kb = active[e]
-                        s = 0.0
-                        for i in range(nv):
-                            s += A[ka, i] * A[kb, i] / h[i]
-                        M[a, e] = s
-                r = np.linalg.solve(M, v)
+            for a in range(q):   # w = Lc^-1 N H^-1 a_p, r = Lc'^-1 w
+                ka = active[a]
+                v = 0.0
+                for i in range(nv):
+                    v += A[ka, i] * A[p, i] / h[i]
+                for e in range(a):
+                    v -= Lc[a, e] * w[e]
+                w[a] = v / Lc[a, a]
+            for a in range(q - 1, -1, -1):
+                v = w[a]
+                for e in range(a + 1, q):
+                    v -= Lc[e, a] * r[e]
+                r[a] = v / Lc[a, a]
             zn, full = 0.0, 0.0
             for i in range(nv):
                 zi = A[p, i]
@@ -94,6 +123,9 @@ def _dual_active_set(h, c, A, b, x):
                 lam[active[a]] -= t * r[a]
             lam[p] += t
             if not dependent and t == t2:  # p holds with equality: it joins the active set
+                for e in range(q):
+                    Lc[q, e] = w[e]
+                Lc[q, q] = math.sqrt(zn)    # (a_p' z = a_p' H^-1 a_p - |w|^2)
                 active[q] = p
                 is_active[p] = True
                 q += 1
@@ -102,6 +134,7 @@ def _dual_active_set(h, c, A, b, x):
             kj = active[j]
             lam[kj] = 0.0
             is_active[kj] = False
+            _drop_row(Lc, q, j)
             for a in range(j, q - 1):
                 active[a] = active[a + 1]
             q -= 1

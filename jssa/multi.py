@@ -27,6 +27,7 @@ SOLVED, INFEASIBLE, GAVE_UP = 0, 1, 2
 """`dual_active_set`'s outcomes."""
 MAX_STEPS = 500   # active-set changes before a solve gives up (each adds or drops a constraint)
 FEASIBLE = 1e-11  # a constraint holds within this (the scaled units: |x| <= 1, unit normals)
+HOLDS = 1e-9      # an answer is SOLVED only if every constraint, the active ones too, holds within this
 
 
 def dual_active_set(h: np.ndarray, c: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, int]:
@@ -36,7 +37,9 @@ def dual_active_set(h: np.ndarray, c: np.ndarray, A: np.ndarray, b: np.ndarray) 
     constraints' values: N z = 0) and in the dual (the active multipliers move by -t r, p's by
     +t); an active constraint whose multiplier would turn negative leaves first. Returns (x,
     SOLVED | INFEASIBLE (p depends on the active constraints and no multiplier can give way: no x
-    meets them all) | GAVE_UP (MAX_STEPS))."""
+    meets them all) | GAVE_UP (MAX_STEPS, or an end whose active constraints do not hold within
+    HOLDS: with nearly dependent active normals their system is so ill-conditioned that the
+    equalities drift, 0.1 of the scaled units seen))."""
     n = len(h)
     x = -c / h
     lam = np.zeros(len(b))
@@ -46,7 +49,7 @@ def dual_active_set(h: np.ndarray, c: np.ndarray, A: np.ndarray, b: np.ndarray) 
         s[active] = np.inf
         p = int(np.argmin(s))
         if not s[p] < -FEASIBLE:
-            return x, SOLVED
+            return x, SOLVED if float((A @ x - b).min()) >= -HOLDS else GAVE_UP
         a = A[p]
         while True:
             N = A[active]                                            # (q, n): the active normals

@@ -586,3 +586,29 @@ def test_both_backends_plan_and_command_the_same_on_every_tick_at_1_ms():
             _same_jerks(ctrls[0].buffer.plan.jerks, ctrls[1].buffer.plan.jerks)
             plans += 1
     assert plans >= 60 and ctrls[0].plans_held == ctrls[1].plans_held
+
+
+def test_no_qp_is_reported_solved_with_its_active_rows_drifted_off():
+    """Several-row QPs of the paper's every-pair filter with 2 people at 1 ms whose active normals
+    are nearly dependent (`tests/data/qp_drift.npz`, kept from `jssa bench`'s ticks): the kernel
+    once called them solved with its rows violated by up to 0.25 in the scaled units, and gave a
+    command far from the reference's. Kernel and reference now give the same command and flag,
+    and where they call the rows met, the command meets them."""
+    from pathlib import Path
+
+    from jssa.compiled_qp import CompiledMultiRowQP
+    from jssa.multi import MultiRowQP
+
+    data = np.load(Path(__file__).parent / "data" / "qp_drift.npz")
+    ref = MultiRowQP(6, data["scale"])
+    fast = CompiledMultiRowQP(ref)
+    count = sum(1 for k in data.files if k.startswith("u_nom_"))
+    assert count >= 5
+    for i in range(count):
+        u_nom, L, S, dist, lo, hi = (data[f"{name}_{i}"] for name in ("u_nom", "L", "S", "distances", "lo", "hi"))
+        a, fa = ref.solve(u_nom, L, S, dist, lo, hi)
+        b, fb = fast.solve(u_nom, L, S, dist, lo, hi)
+        assert fa == fb
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-6 * hi.max())
+        if not fb:
+            assert np.all(L @ b >= S - 1e-6 * np.abs(S).max())
