@@ -6,9 +6,9 @@
 
 scaled as MultiRowQP (x = u / scale), the rows that hold over the whole box dropped and the rest
 normalised, and, when they cannot all be met, the relaxed QP with one slack per row weighted by
-how close its pair is. The kernel takes the reference's active-set steps, keeping a Cholesky
-factor of the active constraints' system from step to step (at most 6 + m of them) where the
-reference solves it afresh. The Python MultiRowQP stays the reference (`--backend reference`);
+how close its pair is. The kernel takes the reference's active-set steps, keeping the
+factorisation of the active normals (at most 6 + m of them) from step to step where the reference
+factorises them afresh. The Python MultiRowQP stays the reference (`--backend reference`);
 they agree to round-off (`tests/test_compiled.py`).
 """
 
@@ -19,46 +19,44 @@ import math
 import numpy as np
 
 from .compiled import njit
-from .multi import FEASIBLE, HOLDS, MAX_STEPS
+from .multi import DEPENDENT, FEASIBLE, HOLDS, MAX_STEPS
 
 
 @njit(cache=True, nogil=True)
-def _drop_row(Lc, q, j):
-    """The Cholesky factor of N H^-1 N' (lower, q x q in Lc) without active constraint j: its row
-    j removed, and the columns j.. rotated back to lower triangular (Givens rotations on the
-    right keep Lc Lc')."""
-    for i in range(j, q - 1):
-        for k in range(i + 2):
-            Lc[i, k] = Lc[i + 1, k]
-    for i in range(j, q - 1):
-        a, b = Lc[i, i], Lc[i, i + 1]
-        rr = math.sqrt(a * a + b * b)
-        c, s = a / rr, b / rr
-        for k in range(i, q - 1):
-            x, y = Lc[k, i], Lc[k, i + 1]
-            Lc[k, i] = c * x + s * y
-            Lc[k, i + 1] = c * y - s * x
-        Lc[i, i + 1] = 0.0
+def _rotate_columns(J, i, k, cs, sn):
+    """J's columns i, k <- cs J_i + sn J_k, cs J_k - sn J_i (a Givens rotation on the right)."""
+    for row in range(J.shape[0]):
+        a, b = J[row, i], J[row, k]
+        J[row, i] = cs * a + sn * b
+        J[row, k] = cs * b - sn * a
 
 
 @njit(cache=True, nogil=True)
 def _dual_active_set(h, c, A, b, x):
     """`jssa.multi.dual_active_set` by the same steps: writes the minimiser into x and returns its
-    outcome (SOLVED 0, INFEASIBLE 1, GAVE_UP 2). The dual step r solves (N H^-1 N') r = N H^-1 a
-    with a Cholesky factor of the active constraints' N H^-1 N' kept from step to step: a row
-    appended when a constraint joins (its last entry sqrt(a' z), the step's own), a row dropped
-    (`_drop_row`) when one leaves, where the reference solves the system afresh."""
+    outcome (SOLVED 0, INFEASIBLE 1, GAVE_UP 2). Where the reference factorises the active
+    normals afresh, the kernel keeps their factorisation N~' = J[:, :q] R (J orthogonal, R upper
+    triangular, as Goldfarb and Idnani do): a constraint that joins rotates J's free columns onto
+    it and adds a column to R, one that leaves takes its column out of R and rotates R back to
+    triangular (J alike)."""
     nv, nc = A.shape[1], A.shape[0]
+    root = np.sqrt(h)
+    At = np.empty((nc, nv))
+    for k in range(nc):
+        for i in range(nv):
+            At[k, i] = A[k, i] / root[i]
+    y = np.empty(nv)
     for i in range(nv):
-        x[i] = -c[i] / h[i]
+        y[i] = -c[i] / root[i]
+    J = np.eye(nv)
+    R = np.zeros((nv, nv))
+    d = np.empty(nv)
+    z = np.empty(nv)
+    r = np.empty(nv)
     lam = np.zeros(nc)
     active = np.empty(nv, np.int64)
     is_active = np.zeros(nc, np.bool_)
     q = 0
-    z = np.empty(nv)
-    Lc = np.zeros((nv, nv))
-    w = np.empty(nv)
-    r = np.empty(nv)
     for _ in range(MAX_STEPS):
         # the most violated constraint
         p, worst = -1, -FEASIBLE
@@ -66,40 +64,41 @@ def _dual_active_set(h, c, A, b, x):
             if not is_active[k]:
                 s = -b[k]
                 for i in range(nv):
-                    s += A[k, i] * x[i]
+                    s += At[k, i] * y[i]
                 if s < worst:
                     p, worst = k, s
-        if p < 0:   # every inactive constraint holds: SOLVED, if the active ones still do (HOLDS)
+        if p < 0:   # every inactive constraint holds: SOLVED, if every one does (HOLDS)
+            for i in range(nv):
+                x[i] = y[i] / root[i]
             for k in range(nc):
                 s = -b[k]
                 for i in range(nv):
-                    s += A[k, i] * x[i]
+                    s += At[k, i] * y[i]
                 if s < -HOLDS:
                     return 2
             return 0
         while True:  # step until constraint p holds (dropping blocking constraints on the way)
-            for a in range(q):   # w = Lc^-1 N H^-1 a_p, r = Lc'^-1 w
-                ka = active[a]
+            full = 0.0
+            for i in range(nv):   # d = J' a~_p
                 v = 0.0
-                for i in range(nv):
-                    v += A[ka, i] * A[p, i] / h[i]
-                for e in range(a):
-                    v -= Lc[a, e] * w[e]
-                w[a] = v / Lc[a, a]
-            for a in range(q - 1, -1, -1):
-                v = w[a]
+                for k in range(nv):
+                    v += J[k, i] * At[p, k]
+                d[i] = v
+                full += At[p, i] * At[p, i]
+            for a in range(q - 1, -1, -1):   # R r = d[:q]
+                v = d[a]
                 for e in range(a + 1, q):
-                    v -= Lc[e, a] * r[e]
-                r[a] = v / Lc[a, a]
-            zn, full = 0.0, 0.0
-            for i in range(nv):
-                zi = A[p, i]
-                for a in range(q):
-                    zi -= A[active[a], i] * r[a]
-                z[i] = zi / h[i]
-                zn += z[i] * A[p, i]
-                full += A[p, i] * A[p, i] / h[i]
-            dependent = q == nv or zn <= 1e-12 * full  # (p in the span of the active normals)
+                    v -= R[a, e] * r[e]
+                r[a] = v / R[a, a]
+            zn = 0.0
+            for i in range(q, nv):
+                zn += d[i] * d[i]
+            for k in range(nv):   # z = J[:, q:] d[q:]
+                v = 0.0
+                for i in range(q, nv):
+                    v += J[k, i] * d[i]
+                z[k] = v
+            dependent = q == nv or zn <= DEPENDENT * full  # (p in the span of the active normals)
             # the dual step that keeps every active multiplier >= 0
             t1, t2, j = math.inf, math.inf, -1
             for a in range(q):
@@ -109,35 +108,61 @@ def _dual_active_set(h, c, A, b, x):
                         t1, j = ratio, a
             if dependent:  # p depends on the active constraints: a step in the dual only
                 if j < 0:
+                    for i in range(nv):
+                        x[i] = y[i] / root[i]
                     return 1
                 t = t1
             else:
                 s = -b[p]
                 for i in range(nv):
-                    s += A[p, i] * x[i]
+                    s += At[p, i] * y[i]
                 t2 = -s / zn
                 t = min(t1, t2)
                 for i in range(nv):
-                    x[i] += t * z[i]
+                    y[i] += t * z[i]
             for a in range(q):
                 lam[active[a]] -= t * r[a]
             lam[p] += t
             if not dependent and t == t2:  # p holds with equality: it joins the active set
-                for e in range(q):
-                    Lc[q, e] = w[e]
-                Lc[q, q] = math.sqrt(zn)    # (a_p' z = a_p' H^-1 a_p - |w|^2)
+                for i in range(nv - 1, q, -1):   # J's free columns rotated so that d[q + 1:] = 0
+                    if d[i] == 0.0:
+                        continue
+                    rr = math.sqrt(d[i - 1] * d[i - 1] + d[i] * d[i])
+                    cs, sn = d[i - 1] / rr, d[i] / rr
+                    _rotate_columns(J, i - 1, i, cs, sn)
+                    d[i - 1], d[i] = rr, 0.0
+                for e in range(q + 1):
+                    R[e, q] = d[e]
                 active[q] = p
                 is_active[p] = True
                 q += 1
                 break
-            # the blocking constraint leaves
+            # the blocking constraint leaves: its column out of R, R rotated back to triangular
             kj = active[j]
             lam[kj] = 0.0
             is_active[kj] = False
-            _drop_row(Lc, q, j)
+            for col in range(j, q - 1):
+                for row in range(q):
+                    R[row, col] = R[row, col + 1]
+            for row in range(q):
+                R[row, q - 1] = 0.0
+            for k in range(j, q - 1):
+                a1, a2 = R[k, k], R[k + 1, k]
+                rr = math.sqrt(a1 * a1 + a2 * a2)
+                if rr == 0.0:
+                    continue
+                cs, sn = a1 / rr, a2 / rr
+                for col in range(k, q - 1):
+                    u1, u2 = R[k, col], R[k + 1, col]
+                    R[k, col] = cs * u1 + sn * u2
+                    R[k + 1, col] = cs * u2 - sn * u1
+                R[k + 1, k] = 0.0
+                _rotate_columns(J, k, k + 1, cs, sn)
             for a in range(j, q - 1):
                 active[a] = active[a + 1]
             q -= 1
+    for i in range(nv):
+        x[i] = y[i] / root[i]
     return 2
 
 

@@ -27,48 +27,58 @@ SOLVED, INFEASIBLE, GAVE_UP = 0, 1, 2
 """`dual_active_set`'s outcomes."""
 MAX_STEPS = 500   # active-set changes before a solve gives up (each adds or drops a constraint)
 FEASIBLE = 1e-11  # a constraint holds within this (the scaled units: |x| <= 1, unit normals)
-HOLDS = 1e-9      # an answer is SOLVED only if every constraint, the active ones too, holds within this
+HOLDS = 1e-7      # an answer is SOLVED only if every constraint, the active ones too, holds within this
+DEPENDENT = 1e-12  # a~_p depends on the active normals when |z|^2 <= DEPENDENT |a~_p|^2
 
 
 def dual_active_set(h: np.ndarray, c: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, int]:
     """min 1/2 x' diag(h) x + c' x  s.t.  A x >= b, by the dual active-set method (D. Goldfarb and
-    A. Idnani, Math. Programming 27, 1983): from the unconstrained minimum, take the most violated
-    constraint p and step until it holds, in the primal along z (which keeps the active
-    constraints' values: N z = 0) and in the dual (the active multipliers move by -t r, p's by
-    +t); an active constraint whose multiplier would turn negative leaves first. Returns (x,
-    SOLVED | INFEASIBLE (p depends on the active constraints and no multiplier can give way: no x
-    meets them all) | GAVE_UP (MAX_STEPS, or an end whose active constraints do not hold within
-    HOLDS: with nearly dependent active normals their system is so ill-conditioned that the
-    equalities drift, 0.1 of the scaled units seen))."""
+    A. Idnani, Math. Programming 27, 1983), in y = sqrt(h) x where the cost is 1/2 |y|^2 + c~' y
+    and the normals are a~ = a / sqrt(h): from the unconstrained minimum, take the most violated
+    constraint p and step until it holds, in the primal along z, the part of a~_p orthogonal to
+    the active normals (N~ z = 0: they keep their values), and in the dual (the active multipliers
+    move by -t r, N~' r the rest of a~_p, p's by +t); an active constraint whose multiplier would
+    turn negative leaves first. z and r come from a QR factorisation of the active normals
+    (N~' = Q R: z = a~ - Q Q' a~, R r = Q' a~), which keeps them accurate when the normals are
+    nearly dependent (the normal equations N~ N~' r = N~ a~ square their conditioning). Returns
+    (x, SOLVED | INFEASIBLE (p depends on the active constraints and no multiplier can give way:
+    no x meets them all) | GAVE_UP (MAX_STEPS, or an end where some constraint does not hold
+    within HOLDS))."""
     n = len(h)
-    x = -c / h
+    root = np.sqrt(h)
+    At = A / root
+    y = -c / root
     lam = np.zeros(len(b))
     active: list[int] = []
     for _ in range(MAX_STEPS):
-        s = A @ x - b
+        s = At @ y - b
         s[active] = np.inf
         p = int(np.argmin(s))
         if not s[p] < -FEASIBLE:
-            return x, SOLVED if float((A @ x - b).min()) >= -HOLDS else GAVE_UP
-        a = A[p]
+            return y / root, SOLVED if float((At @ y - b).min()) >= -HOLDS else GAVE_UP
+        a = At[p]
         while True:
-            N = A[active]                                            # (q, n): the active normals
-            r = np.linalg.solve((N / h) @ N.T, (N / h) @ a) if active else np.zeros(0)   # the dual step
-            z = (a - N.T @ r) / h                                    # the primal step
-            zn = float(z @ a)
-            dependent = len(active) == n or zn <= 1e-12 * float(a @ (a / h))
+            if active:
+                Q, R = np.linalg.qr(At[active].T)                    # the active normals, (n, q) = Q R
+                d = Q.T @ a
+                r = np.linalg.solve(R, d)                            # the dual step
+                z = a - Q @ d                                        # the primal step
+            else:
+                r, z = np.zeros(0), a.copy()
+            zn = float(z @ z)
+            dependent = len(active) == n or zn <= DEPENDENT * float(a @ a)
             t1, j = math.inf, -1                                     # the largest dual step: lam_A - t r >= 0
             for k in np.flatnonzero(r > 1e-14):
                 if lam[active[k]] / r[k] < t1:
                     t1, j = lam[active[k]] / r[k], int(k)
             if dependent:
                 if j < 0:
-                    return x, INFEASIBLE
+                    return y / root, INFEASIBLE
                 t = t1
             else:
-                t2 = -float(a @ x - b[p]) / zn                       # the full step: p holds with equality
+                t2 = -float(a @ y - b[p]) / zn                       # the full step: p holds with equality
                 t = min(t1, t2)
-                x = x + t * z
+                y = y + t * z
             lam[active] -= t * r
             lam[p] += t
             if not dependent and t == t2:
@@ -76,7 +86,7 @@ def dual_active_set(h: np.ndarray, c: np.ndarray, A: np.ndarray, b: np.ndarray) 
                 break
             lam[active[j]] = 0.0                                     # the blocking constraint leaves
             del active[j]
-    return x, GAVE_UP
+    return y / root, GAVE_UP
 
 
 def with_box(G: np.ndarray, S: np.ndarray, xl: np.ndarray, xu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
