@@ -31,7 +31,7 @@ class ControllerConfig:
     inactive tick, no shield). Otherwise jssa is the default guard (`jssa.guard`: a row for every
     pair that means something, fixtures and the receiving hand by their own rows) behind the
     braking shield (`jssa.shield`): while the rows act, the host plans again from the arm's state
-    every `guard.replan_ticks` ticks, and once more `guard.quiet_ticks` ticks after they let go (no
+    every `guard.replan_time` seconds, and once more `guard.quiet_time` after they let go (no
     stop first); every new plan is checked against the people as they stand (a refused one brings
     the arm to rest).
     `human_velocity_clip` (m/s): clip each axis of the people's estimated velocity, as the
@@ -405,19 +405,20 @@ class Controller:
         if action and not self.was_active:
             self.triggers += 1
         if guarded:
-            # the replan after `quiet_ticks` ticks without a safety action (the original waits 6
-            # safe ticks)
+            # the replan after `quiet_time` without a safety action (the original waits 6 safe
+            # ticks of 8 ms)
+            g = self.config.guard
             self.quiet = 0 if action else self.quiet + 1
             self._replan_pending |= action
-            replan = self._replan_pending and self.quiet >= self.config.guard.quiet_ticks
+            replan = self._replan_pending and self.quiet >= g.ticks(g.quiet_time, tau)
             if replan:
                 self._replan_pending = False
             # (someone within d_min already: no plan from a moving arm, it comes to rest first)
             inside = self._someone_inside(d_pairs)
-            rolling = action and not inside and self.k - self._last_host_plan >= self.config.guard.replan_ticks
+            rolling = action and not inside and self.k - self._last_host_plan >= g.ticks(g.replan_time, tau)
             if (replan or rolling) and self.host_due is None and not lost and not inside:
                 # go on toward the goal from where the arm is: the host plans again from this
-                # state at once, while the rows act every `replan_ticks` and once after they let
+                # state at once, while the rows act every `replan_time` and once after they let
                 # go; a plan the plan check refuses brings the arm to rest (no stop first). With a
                 # person within d_min the replan is the stop and then the host's plan (below).
                 self.host_due = t + tau

@@ -66,11 +66,12 @@ class GuardParams:
     hand_lambda: float = 0.1       # s: time constant of that cap's row
     shield_margin: float = 0.01    # m: every brake path keeps d_min + this from every person
     plan_margin: float = 0.05      # m: a new plan's path keeps d_min + this from every person as they stand
-    quiet_ticks: int = 6           # ticks without a safety action before the replans (the original's 6)
-    replan_ticks: int = 12         # while the rows act, the host plans again from the arm's state this often
+    quiet_time: float = 0.048      # s without a safety action before the replans (the original's 6 ticks of 8 ms)
+    replan_time: float = 0.096     # s: while the rows act, the host plans again from the arm's state this often
 
     def __post_init__(self) -> None:
-        for name in ("activation", "fixture_lambda1", "fixture_activation", "hand_speed", "hand_lambda"):
+        for name in ("activation", "fixture_lambda1", "fixture_activation", "hand_speed", "hand_lambda", "quiet_time",
+                     "replan_time"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise InvalidParameter(f"{name} = {v!r} must be a finite number > 0")
@@ -81,10 +82,11 @@ class GuardParams:
         if self.fixture_lambda2 > self.fixture_lambda1 ** 2 / 4:
             raise InvalidParameter(f"fixture_lambda2 = {self.fixture_lambda2:g} > fixture_lambda1^2 / 4: the "
                                    "roots of 1 + l1 s + l2 s^2 are not negative real")
-        for name in ("quiet_ticks", "replan_ticks"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and v >= 1):
-                raise InvalidParameter(f"{name} = {v!r} must be an integer >= 1")
+
+    def ticks(self, seconds: float, tau: float) -> int:
+        """A duration of the guard (s) in ticks of tau (s), at least one: `quiet_time` and
+        `replan_time` are times, so that the host plans as often at 1 kHz as at 125 Hz."""
+        return max(1, int(round(seconds / tau)))
 
 
 def derivative_gradients(delta: np.ndarray, radius_sum: float) -> tuple[float, float, float, np.ndarray]:

@@ -568,13 +568,16 @@ def test_the_handover_plan_s_compiled_ik_is_the_reference_s_where_the_tool_can_r
 
 
 def test_both_backends_plan_and_command_the_same_on_every_tick_at_1_ms():
-    """The first 2 s of the handover at tau = 1 ms (71 host plans), both backends in lockstep:
+    """The first 2 s of the handover at tau = 1 ms, the host planning again every 12 ms while the
+    rows act (12 ticks, 71 host plans; the default 96 ms gives 12), both backends in lockstep:
     every host plan (IK, planner, plan check) and every command the same. (At 2.225 s the
     shields part: joints 4 and 6 are at rest to 1e-17, the brake's jerk there follows the sign of
     that noise, and the brake path's clearance, 0.05959 against 0.05998 m, decides whether u is
     kept; the planners have no part in it.)"""
     sc = load_scenario(SCENARIOS / "handover.toml")
-    ctrls = [controller_for(sc, RobotModel(), "jssa", GUARD_INDEX, 0.001, backend=b) for b in ("reference", "compiled")]
+    often = GuardParams(replan_time=0.012, quiet_time=0.006)
+    ctrls = [controller_for(sc, RobotModel(), "jssa", GUARD_INDEX, 0.001, guard=often, backend=b)
+             for b in ("reference", "compiled")]
     plans = 0
     for i in range(2000):
         pose = sc.human_pose(i * 0.001)

@@ -451,3 +451,21 @@ def test_a_person_standing_inside_the_arm_is_not_backed_out_of_into_their_other_
     cfg = CampaignConfig(v_max=1.6)
     m = run_scenario(episode(893, cfg), "jssa", cfg.index_params("jssa"), robot=robot).metrics
     assert m["human_caused_violation_ticks"] > 0 and m["robot_caused_violation_ticks"] == 0
+
+
+def test_the_guard_replans_as_often_in_time_at_1_khz_as_at_125_hz(robot):
+    """The guard's rolling replans and its quiet time are durations: over the first 3 s of the
+    handover the host plans about as many times at tau = 1 ms as at 8 ms (in ticks they would
+    be eight times as many)."""
+    from jssa.guard import GUARD_INDEX
+    from jssa.simulation import controller_for
+
+    sc = load_scenario("handover")
+    counts = {}
+    for tau in (0.008, 0.001):
+        ctrl = controller_for(sc, robot, "jssa", GUARD_INDEX, tau)
+        for k in range(int(round(3.0 / tau))):
+            ctrl.step(sc.human_pose(k * tau))
+        counts[tau] = ctrl.host_replans
+    assert counts[0.008] >= 5
+    assert counts[0.001] <= 2 * counts[0.008], counts

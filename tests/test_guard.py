@@ -127,8 +127,8 @@ def test_guard_parameters_are_checked():
         GuardParams(fixture_lambda1=0.1, fixture_lambda2=0.01)
     with pytest.raises(InvalidParameter, match="hand_speed"):
         GuardParams(hand_speed=0.0)
-    with pytest.raises(InvalidParameter, match="quiet_ticks"):
-        GuardParams(quiet_ticks=0)
+    with pytest.raises(InvalidParameter, match="quiet_time"):
+        GuardParams(quiet_time=0.0)
 
 
 def test_the_guards_controller_leaves_the_base_table_pair_out_and_the_papers_keeps_it(robot):

@@ -865,16 +865,20 @@ def test_tick_exception_stops_the_arm_with_bounded_jerk_and_reset_resumes():
         (faults if isinstance(item, FaultEvent) else records).append(item)
 
     loop = ControlLoop(ctrl, human, sink, task="waypoints")
-    real_humans = ctrl.humans   # (called on every tick, whichever path the filter takes)
-    calls = {"n": 0}
+    class FailingOnce:   # the people's estimate (called on every tick, whichever path the filter takes)
+        def __init__(self, real):
+            self.real, self.calls = real, 0
 
-    def failing_once(poses, tau):
-        calls["n"] += 1
-        if calls["n"] == 100:
-            raise FloatingPointError("injected fault")
-        return real_humans(poses, tau)
+        def __call__(self, poses, tau):
+            self.calls += 1
+            if self.calls == 100:
+                raise FloatingPointError("injected fault")
+            return self.real(poses, tau)
 
-    ctrl.humans = failing_once
+        def reset(self):
+            self.real.reset()
+
+    ctrl.humans = FailingOnce(ctrl.humans)
     loop.start()
     try:
         deadline = time.monotonic() + 20
