@@ -398,7 +398,12 @@ class JerkBox:
 
 # ---- every robot x person pair (jssa.guard.person_pairs) ------------------------------------
 @njit(cache=True, nogil=True)
-def _person_pairs(K, caps, cap_radius, segs, vels, h_radii, tau):
+def _person_pairs(K, caps, cap_radius, segs, vels, h_radii, tau, jmax):
+    """Every pair of the capsules `caps` (their ends' kinematics K) with every person capsule: the
+    robot capsule, the human row, the closest points M and H, the radii's sum, H's velocity,
+    delta = [dp, dv, a_M], where along the robot axis M lies (s) and how fast M's jerk can move
+    it, sum_c |tau J_c| jmax_c (per tau: the reach of `_guard_rows`). The prediction of a pair
+    that gets a row (Delta, B J) is `_pair_prediction`'s."""
     nc, nh = K.shape[0], segs.shape[0]
     n = (K.shape[2] - 12) // 3
     m = nc * nh
@@ -409,35 +414,47 @@ def _person_pairs(K, caps, cap_radius, segs, vels, h_radii, tau):
     radius = np.empty(m)
     v_H = np.empty((m, 3))
     delta = np.empty((m, 9))
-    Delta = np.empty((m, 9))
-    BJ = np.empty((m, 9, n))
-    t2, t3 = 0.5 * tau * tau, tau * tau * tau / 6.0
+    along = np.empty(m)
+    reach = np.zeros(m)
     for i in range(nc):
         for h in range(nh):
             k = i * nh + h
             s, t = _segment_st(K[i, 0, 0:3], K[i, 1, 0:3], segs[h, 0], segs[h, 1])
             robot[k] = caps[i]
             human[k] = h
+            along[k] = s
             radius[k] = cap_radius[caps[i]] + h_radii[h]
             for x in range(3):
                 Mx = (1.0 - s) * K[i, 0, x] + s * K[i, 1, x]
                 vM = (1.0 - s) * K[i, 0, 3 + x] + s * K[i, 1, 3 + x]
                 aM = (1.0 - s) * K[i, 0, 6 + x] + s * K[i, 1, 6 + x]
-                dr = (1.0 - s) * K[i, 0, 9 + x] + s * K[i, 1, 9 + x]
                 Hx = (1.0 - t) * segs[h, 0, x] + t * segs[h, 1, x]
                 vH = (1.0 - t) * vels[h, 0, x] + t * vels[h, 1, x]
                 M[k, x], H[k, x], v_H[k, x] = Mx, Hx, vH
-                dp, dv = Mx - Hx, vM - vH
-                delta[k, x], delta[k, 3 + x], delta[k, 6 + x] = dp, dv, aM
-                Delta[k, x] = dp + tau * (vM - vH) + t2 * aM + t3 * dr
-                Delta[k, 3 + x] = dv + tau * aM + t2 * dr
-                Delta[k, 6 + x] = aM + tau * dr
+                delta[k, x], delta[k, 3 + x], delta[k, 6 + x] = Mx - Hx, vM - vH, aM
                 for c in range(n):
                     Jx = (1.0 - s) * K[i, 0, 12 + x * n + c] + s * K[i, 1, 12 + x * n + c]
-                    BJ[k, x, c] = t3 * Jx
-                    BJ[k, 3 + x, c] = t2 * Jx
-                    BJ[k, 6 + x, c] = tau * Jx
-    return robot, human, M, H, radius, v_H, delta, Delta, BJ
+                    reach[k] += abs(tau * Jx) * jmax[c]
+    return robot, human, M, H, radius, v_H, delta, along, reach
+
+
+@njit(cache=True, nogil=True)
+def _pair_prediction(K, i, s, delta_k, tau, Delta_k, BJ_k):
+    """Of the pair of robot capsule i (K's row) whose M lies at s along it: the relative state
+    one tick on without the jerk, Delta_k (9,), and B J_k (9, n), the jerk's share (11)."""
+    n = BJ_k.shape[1]
+    t2, t3 = 0.5 * tau * tau, tau * tau * tau / 6.0
+    for x in range(3):
+        dp, dv, aM = delta_k[x], delta_k[3 + x], delta_k[6 + x]
+        dr = (1.0 - s) * K[i, 0, 9 + x] + s * K[i, 1, 9 + x]
+        Delta_k[x] = dp + tau * dv + t2 * aM + t3 * dr
+        Delta_k[3 + x] = dv + tau * aM + t2 * dr
+        Delta_k[6 + x] = aM + tau * dr
+        for c in range(n):
+            Jx = (1.0 - s) * K[i, 0, 12 + x * n + c] + s * K[i, 1, 12 + x * n + c]
+            BJ_k[x, c] = t3 * Jx
+            BJ_k[3 + x, c] = t2 * Jx
+            BJ_k[6 + x, c] = tau * Jx
 
 
 # ---- the rows (jssa.guard.jssa_rows) -------------------------------------------------------
@@ -1410,8 +1427,9 @@ def _guard_rows(parent, Rp, pp, axis, v_index, support, cap_joint, cap_ends, cap
     d_min, l1, l2, eta, kappa, activation, hand_speed, hand_lambda, tau, rho_min = (P[0], P[1], P[2], P[3], P[4],
                                                                                     P[5], P[6], P[7], P[8], P[9])
     K = _capsule_end_kinematics(parent, Rp, pp, axis, v_index, support, cap_joint, cap_ends, caps, q, dq, ddq)
-    robot, human, M, H, radius, v_H, delta, Delta, BJ = _person_pairs(K, caps, cap_radius, segs, vels, h_radii, tau)
-    m, n = BJ.shape[0], BJ.shape[2]
+    robot, human, M, H, radius, v_H, delta, along, reach = _person_pairs(K, caps, cap_radius, segs, vels, h_radii,
+                                                                         tau, jmax)
+    m, n, nh = delta.shape[0], dq.shape[0], segs.shape[0]
     fig = np.empty((4, m))          # d, d-dot, d-ddot, phi
     d, d_dot, d_ddot, phi = fig[0], fig[1], fig[2], fig[3]
     keep = np.zeros(m, dtype=np.bool_)
@@ -1423,10 +1441,7 @@ def _guard_rows(parent, Rp, pp, axis, v_index, support, cap_joint, cap_ends, cap
                                                     rho_min)
         phi[k] = d_min * d_min - d[k] * d[k] - l1 * d_dot[k] - l2 * d_ddot[k]
         # how far phi can rise in one tick (the point's jerk at most |J| jmax)
-        jerk_reach = 0.0
-        for c in range(n):
-            jerk_reach += (abs(BJ[k, 6, c]) + abs(BJ[k, 7, c]) + abs(BJ[k, 8, c])) * jmax[c]
-        jerk_reach /= tau
+        jerk_reach = reach[k] / tau
         slack = tau * (2.0 * abs(d[k] * d_dot[k]) + l1 * abs(d_ddot[k]) + l2 * jerk_reach)
         hand[k] = human[k] == hand_row
         keep[k] = (d[k] < activation or phi[k] >= -slack) and not hand[k]
@@ -1436,6 +1451,11 @@ def _guard_rows(parent, Rp, pp, axis, v_index, support, cap_joint, cap_ends, cap
             telemetry[5] = math.sqrt(delta[k, 6] ** 2 + delta[k, 7] ** 2 + delta[k, 8] ** 2)
     idx = np.flatnonzero(keep)
     hands = np.flatnonzero(hand & (d < activation))
+    Delta, BJ = np.empty((m, 9)), np.empty((m, 9, n))   # (filled for the pairs with a row only)
+    for ks in (idx, hands):
+        for j in range(ks.shape[0]):
+            k = ks[j]
+            _pair_prediction(K, k // nh, along[k], delta[k], tau, Delta[k], BJ[k])
     r = idx.shape[0] + hands.shape[0]
     rows = np.empty((r, n + 2))     # [L | S | the pair's distance]
     _jssa_rows(idx, delta, Delta, v_H, radius, BJ, phi, d, d_dot, d_min, l1, l2, eta, kappa, credit_robot,
