@@ -961,8 +961,22 @@ def _tool_ik(parent, Rp, pp, axis, v_index, support, tool_joint, tool_point, lo,
     return q, err_norm
 
 
+@njit(cache=True, nogil=True)
+def _tool_position(parent, Rp, pp, axis, v_index, tool_joint, tool_point, q):
+    """The tool tip's world position at q (m): R_j p + o_j of its joint j."""
+    nj = parent.shape[0]
+    R, O = np.empty((nj, 3, 3)), np.empty((nj, 3))
+    _placements(parent, Rp, pp, axis, v_index, q, R, O, np.empty((2, 3, 3)))
+    out = np.empty(3)
+    _mv(R[tool_joint], tool_point, out)
+    for i in range(3):
+        out[i] += O[tool_joint, i]
+    return out
+
+
 class CompiledToolIK:
-    """The tool's position IK of one robot through `_tool_ik`."""
+    """The tool's position IK of one robot through `_tool_ik`, and its forward kinematics
+    (`position`, `RobotModel.tool_position`)."""
 
     def __init__(self, robot, chain: SerialChain):
         frame = robot.model.frames[robot.tool_frame_id]
@@ -971,6 +985,12 @@ class CompiledToolIK:
         self.tool_point = np.array(frame.placement.translation, dtype=float)
         self.lo = np.asarray(robot.limits.lower, dtype=float)
         self.hi = np.asarray(robot.limits.upper, dtype=float)
+
+    def position(self, q) -> np.ndarray:
+        """The tool tip's world position at q (m)."""
+        c = self.chain
+        return _tool_position(c.parent, c.R_placement, c.p_placement, c.axis, c.v_index, self.tool_joint,
+                              self.tool_point, np.asarray(q, dtype=float))
 
     def __call__(self, target, q0, iters: int = 100, tol: float = 1e-4) -> tuple[np.ndarray, float]:
         c = self.chain

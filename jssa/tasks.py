@@ -140,6 +140,16 @@ class HandoverTask(Task):
                 return ik(goal, q0)
         return self.robot.inverse_kinematics_position(goal, q0)
 
+    def tool_position(self, q: np.ndarray) -> np.ndarray:
+        """`RobotModel.tool_position`, compiled like `inverse_kinematics`."""
+        if self.planner.backend == "compiled":
+            from .compiled import tool_ik
+
+            ik = tool_ik(self.robot)
+            if ik is not None:
+                return ik.position(q)
+        return self.robot.tool_position(q)
+
     def offset(self, hand: np.ndarray) -> np.ndarray:
         """Where the tool goes relative to the hand (m, world)."""
         if self.standoff is not None:
@@ -151,7 +161,7 @@ class HandoverTask(Task):
         if hand is None:
             return False
         if self.goal is not None:
-            e = self.robot.tool_position(x[0]) - self.goal
+            e = self.tool_position(x[0]) - self.goal
             self.tool_error = math.sqrt(float(e @ e))
             self.done = self.tool_error < self.done_tolerance and hand_speed < self.still_speed
         if self.planned_hand is None:

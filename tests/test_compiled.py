@@ -615,3 +615,10 @@ def test_no_qp_is_reported_solved_with_its_active_rows_drifted_off():
         np.testing.assert_allclose(b, a, rtol=0, atol=1e-6 * hi.max())
         if not fb:
             assert np.all(L @ b >= S - 1e-6 * np.abs(S).max())
+
+
+def test_the_compiled_tool_position_is_pinocchio_s(robot, rng):
+    ik = compiled.tool_ik(robot)
+    for _ in range(30):
+        q = robot.home + rng.uniform(-1.0, 1.0, 6)
+        np.testing.assert_allclose(ik.position(q), robot.tool_position(q), rtol=0, atol=1e-12)
