@@ -394,6 +394,7 @@ class Controller:
         action = out.active or braked
         t2 = time.perf_counter()
         d_pairs = self.distance.person_distances()   # every robot x person pair at x_k (m)
+        d_person = float(d_pairs.min())
 
         if self._integrate is None:
             self.q, self.dq, self.ddq = step_joints(self.q, self.dq, self.ddq, u, tau)
@@ -414,7 +415,7 @@ class Controller:
             if replan:
                 self._replan_pending = False
             # (someone within d_min already: no plan from a moving arm, it comes to rest first)
-            inside = self._someone_inside(d_pairs)
+            inside = self._someone_inside(d_pairs, d_person)
             rolling = action and not inside and self.k - self._last_host_plan >= g.ticks(g.replan_time, tau)
             if (replan or rolling) and self.host_due is None and not lost and not inside:
                 # go on toward the goal from where the arm is: the host plans again from this
@@ -436,7 +437,7 @@ class Controller:
         self.was_active = action
         if out.infeasible:
             self.infeasible_count += 1
-        d_person, violation = self._who_moved(d_pairs, segments, vel)
+        violation = self._who_moved(d_pairs, d_person, segments, vel)
         self.k += 1
         return Tick(
             k=self.k - 1, t=t, q=self.q, dq=self.dq, ddq=self.ddq, u_nominal=u_nom, u=u, pair=pair,
@@ -447,19 +448,20 @@ class Controller:
             violation=violation, braked=braked,
         )
 
-    def _someone_inside(self, d: np.ndarray | None = None) -> bool:
+    def _someone_inside(self, d: np.ndarray | None = None, d_person: float | None = None) -> bool:
         """Whether some person (the receiving hand of a handover aside) was within d_min of the arm
-        at the last critical pair (`d`: its person distances, m, when the caller has them): then no
-        new plan moves the arm (it rests until they are out; the rows still act), where a plan
-        from a moving arm or one that keeps only the closest pair's distance can push the arm into
-        another part of a person it is inside of."""
+        at the last critical pair (`d`: its person distances, m, and `d_person` their least, when
+        the caller has them): then no new plan moves the arm (it rests until they are out; the
+        rows still act), where a plan from a moving arm or one that keeps only the closest pair's
+        distance can push the arm into another part of a person it is inside of."""
         if d is None:
             if self.distance._distances is None:
                 return False
             d = self.distance.person_distances()
+        d_min = self.config.params.d_min
         if self.task.name == "handover":  # the receiving hand is the goal, not a person in the way
-            d = d[self._not_hand_pair]
-        return float(d.min()) < self.config.params.d_min
+            return float(d[self._not_hand_pair].min()) < d_min
+        return (float(d.min()) if d_person is None else d_person) < d_min
 
     def _plan_is_clear(self, plan: Plan, segments: np.ndarray) -> bool:
         """Whether a plan may be loaded: its path never brings the arm closer to a person (as
@@ -470,21 +472,20 @@ class Controller:
         enough = min(need, now - 1e-3)
         return self.shield.plan_clearance(self.state, plan.jerks, segments, goal_row=goal_row, enough=enough) >= enough
 
-    def _who_moved(self, d: np.ndarray, segments: np.ndarray, vel: np.ndarray) -> tuple[float, int]:
-        """The closest robot x person distance at x_k (m) and, below d_min, who moved into whom:
-        ROBOT_CAUSED when the robot's point of some pair below d_min moves toward that person
-        faster than ROBOT_SPEED_TOWARD (the state of the same x_k), else HUMAN_CAUSED. `d`: every
-        robot x person pair's distance at x_k (m)."""
-        d_person = float(d.min())
+    def _who_moved(self, d: np.ndarray, d_person: float, segments: np.ndarray, vel: np.ndarray) -> int:
+        """Below d_min, who moved into whom: ROBOT_CAUSED when the robot's point of some pair below
+        d_min moves toward that person faster than ROBOT_SPEED_TOWARD (the state of the same x_k),
+        else HUMAN_CAUSED. `d`: every robot x person pair's distance at x_k (m), `d_person` the
+        least of them."""
         d_min = self.config.params.d_min
         if not d_person < d_min:
-            return d_person, NO_VIOLATION
+            return NO_VIOLATION
         rows = self.distance.compiled_rows
         if self._moves_toward is not None and rows is not None:
             moved = self._moves_toward(rows, d, d_min, self._x_k[0], self._x_k[1], ROBOT_SPEED_TOWARD)
         else:
             moved = self._robot_moves_toward(d, segments, vel)
-        return d_person, ROBOT_CAUSED if moved else HUMAN_CAUSED
+        return ROBOT_CAUSED if moved else HUMAN_CAUSED
 
     def _robot_moves_toward(self, d: np.ndarray, segments: np.ndarray, vel: np.ndarray) -> bool:
         """`_who_moved`'s test, the reference: whether the robot's point of some pair below d_min
