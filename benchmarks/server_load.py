@@ -324,10 +324,15 @@ LOOP_SERIES = {"/plots/loop/period_ms": "period_ms", "/plots/loop/lateness_ms": 
 
 def read_loop(rrd: Path) -> dict[str, np.ndarray]:
     """Per tick of the recording: tick, wake (s, loop_clock) and the LOOP_SERIES values."""
+    import warnings
+
     from rerun.chunk import RrdReader
 
     parts: dict[str, list] = {}
-    for chunk in RrdReader(str(rrd)).stream().to_chunks():
+    with warnings.catch_warnings():   # the demo writes its recordings without the footer (app/streaming.py)
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        chunks = list(RrdReader(str(rrd)).stream().to_chunks())
+    for chunk in chunks:
         name = LOOP_SERIES.get(str(chunk.entity_path))
         if name is None:
             continue
