@@ -1272,14 +1272,15 @@ class SinglePairTick:
         dm, n = self.distance, self.n
         rows, out = _single_pair_tick(*self._args, q, dq, ddq, u_nom, human_segments, human_velocity, *self._consts)
         e = 4 * n + 7
-        if out[e] == -1.0:   # coal answers a box pair: the pieces
+        vals = out.tolist()
+        if vals[e] == -1.0:   # coal answers a box pair: the pieces
             f = self.filter
             pair = dm.critical_pair(human_segments, human_velocity, q=q)
             bounds = self.box(q, dq, ddq)
             return pair, f(q, dq, ddq, u_nom, pair, bounds=bounds), bounds
         pair = dm.compiled_pair(rows, out[e:])
-        S, phi, d_dot, d_ddot = out[n:n + 4].tolist()
-        flags, rel_v, rel_a = out[4 * n + 4:e].tolist()
+        S, phi, d_dot, d_ddot = vals[n:n + 4]
+        flags, rel_v, rel_a = vals[4 * n + 4:e]
         lo, hi = out[n + 4:2 * n + 4], out[2 * n + 4:3 * n + 4]
         f = self.filter
         d = pair.distance
