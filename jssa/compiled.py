@@ -535,9 +535,14 @@ def _critical_row(parent, Rp, pp, axis, v_index, support, k, E, q, dq, ddq, H, v
                   rate_closing):
     """`jssa.safety.JSSAFilter.constraint_row` of one pair, the point E of body k against the
     agent point H moving at v_H: [L (n) | S | phi | d-dot | d-ddot | delta (9)]."""
-    d_min, l1, l2, eta, kappa, tau, rho_min = P[0], P[1], P[2], P[3], P[4], P[5], P[6]
-    n = dq.shape[0]
     K = _point_kinematics(parent, Rp, pp, axis, v_index, support, k, E, q, dq, ddq)
+    return _row_of_point(K, dq.shape[0], H, v_H, radius, P, credit_robot, rate_closing)
+
+
+@njit(cache=True, nogil=True)
+def _row_of_point(K, n, H, v_H, radius, P, credit_robot, rate_closing):
+    """`_critical_row` from the robot point's kinematics K = [p, v, a, drift, J] (12 + 3 n)."""
+    d_min, l1, l2, eta, kappa, tau, rho_min = P[0], P[1], P[2], P[3], P[4], P[5], P[6]
     delta = np.empty((1, 9))
     Delta = np.empty((1, 9))
     BJ = np.empty((1, 9, n))
@@ -1332,6 +1337,10 @@ def _every_pair_tick(parent, Rp, pp, axis, v_index, support, cap_joint, cap_ends
     rows = np.empty((pairs.shape[0], n + 2))
     m = 0
     v_H = np.zeros(3)
+    R, motion, rot, Jw = _workspace(parent.shape[0], n)   # the chain's motion, once for every row
+    _chain(parent, Rp, pp, axis, v_index, q, dq, ddq, R, motion, rot)
+    O = motion[0]
+    Kp = np.empty(12 + 3 * n)
     for j in range(-1, pairs.shape[0]):   # the critical pair's row first, then the candidates'
         i = k if j < 0 else j
         if j == k:
@@ -1347,8 +1356,12 @@ def _every_pair_tick(parent, Rp, pp, axis, v_index, support, cap_joint, cap_ends
             h, t = pair_agent[i], pairs[i, 7]
             for x in range(3):
                 v_H[x] = vels[h, 0, x] + t * (vels[h, 1, x] - vels[h, 0, x])
-        row = _critical_row(parent, Rp, pp, axis, v_index, support, cap_joint[c], pairs[i, 8:11], q, dq, ddq,
-                            pairs[i, 4:7], v_H, cap_radius[c] + pair_radius[i], P, credit_robot, rate_closing)
+        kj, E = cap_joint[c], pairs[i, 8:11]   # (`_critical_row`, on the chain's motion above)
+        x0 = R[kj, 0, 0] * E[0] + R[kj, 0, 1] * E[1] + R[kj, 0, 2] * E[2] + O[kj, 0]
+        x1 = R[kj, 1, 0] * E[0] + R[kj, 1, 1] * E[1] + R[kj, 1, 2] * E[2] + O[kj, 1]
+        x2 = R[kj, 2, 0] * E[0] + R[kj, 2, 1] * E[1] + R[kj, 2, 2] * E[2] + O[kj, 2]
+        _point(kj, x0, x1, x2, support, v_index, dq, ddq, motion, Jw, Kp)
+        row = _row_of_point(Kp, n, pairs[i, 4:7], v_H, cap_radius[c] + pair_radius[i], P, credit_robot, rate_closing)
         if j < 0:    # the critical pair's figures are the telemetry
             out[3 * n + 1], out[3 * n + 2], out[3 * n + 3] = row[n + 2], row[n + 3], row[n + 1]
             out[3 * n + 4] = math.sqrt(row[n + 7] ** 2 + row[n + 8] ** 2 + row[n + 9] ** 2)
