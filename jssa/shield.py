@@ -44,7 +44,8 @@ class BrakingShield:
     def __init__(self, robot: RobotModel, movable: np.ndarray, human_radii: np.ndarray, d_min: float,
                  margin: float, tau: float, samples: int = 6, chain: "compiled.SerialChain | None" = None):
         """`chain`: the robot's compiled chain (`jssa.compiled`): the brake paths and their
-        clearance run compiled; None: the Python reference."""
+        clearance run compiled, and `__call__`'s whole choice is one kernel
+        (`jssa.compiled_step`); None: the Python reference."""
         self.robot = robot
         self.kernels = None if chain is None else compiled.CompiledShieldKernels(chain, np.flatnonzero(movable))
         self.data = robot.model.createData()   # its own: the tick's kinematics stay in robot.data
