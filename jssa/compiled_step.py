@@ -96,12 +96,10 @@ class CompiledPeople:
     """`jssa.human.PeopleEstimate` in one kernel a tick (`_people_step`): the same interface and
     the same figures."""
 
-    def __init__(self, shape: HumanShape, people: int, clip: float | None = None,
-                 estimator: VelocityEstimator | None = None):
-        est = estimator or VelocityEstimator()
+    def __init__(self, shape: HumanShape, people: int, clip: float | None = None):
+        est = VelocityEstimator()   # (its time constant and speed limit)
         self.time_constant, self.max_speed = float(est.time_constant), float(est.max_speed)
         self.clip = 0.0 if clip is None else float(clip)
-        self.people = people
         m = len(shape.segments)
         self._body = np.ascontiguousarray(shape.segments, dtype=float)
         self._arm_radius, self._reach = float(shape.radii[RIGHT_ARM]), float(shape.reach)

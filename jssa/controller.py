@@ -129,10 +129,10 @@ class Controller:
         if self.chain is not None:   # the people's capsules and velocity, and the integration (1), compiled
             from . import compiled_step
             self.humans = compiled_step.CompiledPeople(self.human_shape, people, clip)
-            self._integrate = compiled_step.step_joints
+            self._integrate = compiled_step.step_joints   # ((3, n): its rows unpack as q, dq, ddq)
         else:
-            self.humans = PeopleEstimate(self.human_shape, people, clip)
-            self._integrate = None
+            self.humans = PeopleEstimate(self.human_shape, clip)
+            self._integrate = step_joints
         self.start = robot.home.copy() if start is None else np.asarray(start, dtype=float)
         self.reset()
 
@@ -396,10 +396,7 @@ class Controller:
         d_pairs = self.distance.person_distances()   # every robot x person pair at x_k (m)
         d_person = float(d_pairs.min())
 
-        if self._integrate is None:
-            self.q, self.dq, self.ddq = step_joints(self.q, self.dq, self.ddq, u, tau)
-        else:
-            self.q, self.dq, self.ddq = self._integrate(self.q, self.dq, self.ddq, u, tau)
+        self.q, self.dq, self.ddq = self._integrate(self.q, self.dq, self.ddq, u, tau)
 
         if action:
             self._plan_disturbed = True

@@ -145,10 +145,9 @@ class PeopleEstimate:
     original code's 0.1); None: the estimate as it is. The compiled backend's is
     `jssa.compiled_step.CompiledPeople`."""
 
-    def __init__(self, shape: HumanShape, people: int, clip: float | None = None,
-                 estimator: VelocityEstimator | None = None):
-        self.shape, self.people, self.clip = shape, people, clip
-        self.estimator = estimator or VelocityEstimator()
+    def __init__(self, shape: HumanShape, clip: float | None = None):
+        self.shape, self.clip = shape, clip
+        self.estimator = VelocityEstimator()
 
     def reset(self) -> None:
         """Forget the last sample: the next one gives zero velocity."""

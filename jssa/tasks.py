@@ -132,23 +132,22 @@ class HandoverTask(Task):
     def inverse_kinematics(self, goal: np.ndarray, q0: np.ndarray) -> tuple[np.ndarray, float]:
         """`RobotModel.inverse_kinematics_position`, compiled (`jssa.compiled.tool_ik`) when the
         planner is (its backend) and the arm has a compiled chain."""
-        if self.planner.backend == "compiled":
-            from .compiled import tool_ik
-
-            ik = tool_ik(self.robot)
-            if ik is not None:
-                return ik(goal, q0)
-        return self.robot.inverse_kinematics_position(goal, q0)
+        ik = self._compiled_tool()
+        return self.robot.inverse_kinematics_position(goal, q0) if ik is None else ik(goal, q0)
 
     def tool_position(self, q: np.ndarray) -> np.ndarray:
         """`RobotModel.tool_position`, compiled like `inverse_kinematics`."""
-        if self.planner.backend == "compiled":
-            from .compiled import tool_ik
+        ik = self._compiled_tool()
+        return self.robot.tool_position(q) if ik is None else ik.position(q)
 
-            ik = tool_ik(self.robot)
-            if ik is not None:
-                return ik.position(q)
-        return self.robot.tool_position(q)
+    def _compiled_tool(self):
+        """The arm's compiled tool kinematics (`jssa.compiled.tool_ik`) when the planner is
+        compiled and the arm has a compiled chain, else None."""
+        if self.planner.backend != "compiled":
+            return None
+        from .compiled import tool_ik
+
+        return tool_ik(self.robot)
 
     def offset(self, hand: np.ndarray) -> np.ndarray:
         """Where the tool goes relative to the hand (m, world)."""

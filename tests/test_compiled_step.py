@@ -29,7 +29,7 @@ def _pose(rng, shape, x0=1.0):
 def test_the_compiled_people_are_the_reference_s_capsules_and_velocity(shape, rng, people, clip):
     """Walks with small steps, a hand that moves, teleports (the estimate restarts), a reset: the
     capsules and the velocity agree on every sample to round-off."""
-    ref, fast = PeopleEstimate(shape, people, clip), compiled_step.CompiledPeople(shape, people, clip)
+    ref, fast = PeopleEstimate(shape, clip), compiled_step.CompiledPeople(shape, people, clip)
     poses = [_pose(rng, shape, 1.0 + i) for i in range(people)]
     moved = 0.0
     for k in range(300):
