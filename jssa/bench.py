@@ -114,7 +114,7 @@ class NativeClock:
         from . import compiled, compiled_plan, compiled_qp, compiled_step
 
         targets = [(m, n) for m in (compiled, compiled_plan, compiled_qp, compiled_step) for n, v in vars(m).items()
-                   if isinstance(v, CPUDispatcher)]
+                   if isinstance(v, CPUDispatcher) and v.py_func.__module__ == m.__name__]  # (each once, where defined)
         targets += [(pin, n) for n in self.PINOCCHIO] + [(piqp.DenseSolver, n) for n in self.PIQP]
         for owner, name in targets:
             f = getattr(owner, name)

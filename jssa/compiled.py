@@ -1744,6 +1744,9 @@ def warm_up() -> float:
     shield = ctrl.shield
     shield.brake_clearance(ctrl.q, ctrl.dq + 0.1, ctrl.ddq, segs, vel, 0.0, 0.0, np.empty(len(segs)))
     shield.clearance(np.array([ctrl.q]), np.zeros(1), segs, vel)
+    # who moved into whom, which runs only on a tick below d_min (d_person 0 makes it run here)
+    ctrl._who_moved(ctrl.distance.person_distances(), 0.0, segs, vel)
+    shield.segments(np.array([ctrl.q]))   # (the capsules of postures, for a per-person clearance)
     return time.perf_counter() - t0
 
 

@@ -75,18 +75,26 @@ def test_native_clock_times_the_library_calls_and_puts_them_back():
     assert pin.framesForwardKinematics is original
 
 
-def test_warm_up_loads_every_one_kernel_tick_so_the_bench_never_compiles_under_its_clock():
+def test_warm_up_loads_every_kernel_python_calls_so_neither_bench_nor_a_first_violation_compiles():
     """A kernel compiled while the native clock is installed sees its timing wrappers as callees
-    and fails to type: `jssa.compiled.warm_up` (which `bench` runs first, and `make install`) must
-    reach every kernel a tick calls from Python. Checked in a fresh process, where the kernels
-    that warm_up did not reach have no signature."""
+    and fails to type (and, in the demo, a first compile stalls the control loop for seconds):
+    `jssa.compiled.warm_up` (which `bench` runs first, and `make install`) must reach every
+    kernel that Python calls: each kernel of the four compiled modules that no other kernel calls
+    (the who-moved test below d_min among them), and the ones that both do. Checked in a fresh
+    process, where the kernels that warm_up did not reach have no signature."""
     import subprocess
     import sys
 
-    code = ("from jssa import compiled; compiled.warm_up(); "
-            "names = ['_single_pair_tick', '_every_pair_tick', '_guard_tick', '_critical_pair', '_critical_row', "
-            "'_admissible_jerk', '_guard_rows', '_brake_clearance']; "
-            "print(' '.join(n for n in names if not getattr(compiled, n).signatures))")
+    code = ("from numba.core.registry import CPUDispatcher\n"
+            "from jssa import compiled, compiled_plan, compiled_qp, compiled_step\n"
+            "compiled.warm_up()\n"
+            "mods = (compiled, compiled_plan, compiled_qp, compiled_step)\n"
+            "kernels = {(m.__name__, n): v for m in mods for n, v in vars(m).items()\n"
+            "           if isinstance(v, CPUDispatcher) and v.py_func.__module__ == m.__name__}\n"
+            "called = set().union(*(v.py_func.__code__.co_names for v in kernels.values()))\n"
+            "both = {'_critical_row', '_admissible_jerk', '_guard_rows', '_brake_clearance'}\n"
+            "print(' '.join(f'{m}.{n}' for (m, n), v in kernels.items()\n"
+            "               if (n not in called or n in both) and not v.signatures))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip() == "", f"warm_up did not load: {out.stdout.strip()}"
