@@ -90,6 +90,7 @@ def brake_profile(p: np.ndarray, v: np.ndarray, a: np.ndarray, amax: np.ndarray,
     # ramps down with jerk -J over a / J, and nothing follows
     t1 = np.where(ramp_only, np.abs(an) / J, t1)
     sign = np.where(ramp_only & (an < 0.0), -sign, sign)
+    an = np.where(ramp_only, np.abs(an), an)              # (the ramp's a in the flipped frame)
     t2 = np.where(ramp_only, 0.0, t2)
     t3 = np.where(ramp_only, 0.0, t3)
     return BrakeProfile(p, v, sign * an, sign, t1, t2, t3, np.array(J, dtype=float))

@@ -52,16 +52,24 @@ def test_brake_time_of_the_textbook_profiles():
 
 
 def test_brake_profile_reaches_rest_within_the_bounds_along_a_consistent_path(robot, rng):
-    """The continuous profile from random states: |a| <= amax, |a-dot| <= jmax, at rest (v = a = 0)
+    """The continuous profile from random states, a third of them with some joints on their
+    switching curve (v = -a |a| / 2 J: only a ramp of a to zero is left, the state the discrete
+    brake lands on): it starts at the state, |a| <= amax, |a-dot| <= jmax, at rest (v = a = 0)
     at its duration and after, positions the integral of its velocities, and its duration the
     textbook one of `brake_time`."""
     lim = robot.limits
     A, J = lim.acceleration, lim.jerk
-    for _ in range(200):
+    for n in range(300):
         v = rng.uniform(-1, 1, 6) * lim.velocity * rng.choice([0.0, 0.05, 1.0])
         a = rng.uniform(-1, 1, 6) * A * rng.choice([0.0, 0.5, 1.0])
+        if n % 3 == 0:   # (both signs of a: the ramp up and the ramp down)
+            on_curve = rng.random(6) < 0.5
+            v = np.where(on_curve, -a * np.abs(a) / (2.0 * J), v)
         p0 = rng.uniform(-1, 1, 6)
         b = brake_profile(p0, v, a, A, J)
+        start = b.state_at(0.0)
+        assert np.allclose(start[0], p0, atol=1e-15) and np.allclose(start[1], v, atol=1e-15)
+        assert np.allclose(start[2], a, atol=1e-12)
         t = np.linspace(0.0, float(b.duration.max()) + 0.05, 3001)
         P, V, Acc = b.state_at(t)
         assert np.all(np.abs(Acc) <= A * (1 + 1e-9))
