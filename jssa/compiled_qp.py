@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from .compiled import njit
-from .multi import DEPENDENT, FEASIBLE, HOLDS, MAX_STEPS
+from .multi import DEPENDENT, FEASIBLE, HOLDS, MAX_STEPS, MOVABLE
 
 
 @njit(cache=True, nogil=True)
@@ -198,8 +198,8 @@ def multi_row_qp(u_nom, L, S, distances, lo, hi, scale, P_diag, slack_weight, d_
             worst += G[k, i] * (xl[i] if G[k, i] > 0 else xu[i])
             norm2 += G[k, i] * G[k, i]
         norm = math.sqrt(norm2)
-        keep[k] = (worst < S[k]) and (norm > 1e-12)
-        stuck |= (norm <= 1e-12) and (S[k] > 0)
+        keep[k] = (worst < S[k]) and (norm > MOVABLE)
+        stuck |= (norm <= MOVABLE) and (S[k] > 0)
     idx = np.flatnonzero(keep)
     m = idx.shape[0]
     u = np.empty(n)

@@ -29,6 +29,8 @@ MAX_STEPS = 500   # active-set changes before a solve gives up (each adds or dro
 FEASIBLE = 1e-11  # a constraint holds within this (the scaled units: |x| <= 1, unit normals)
 HOLDS = 1e-7      # an answer is SOLVED only if every constraint, the active ones too, holds within this
 DEPENDENT = 1e-12  # a~_p depends on the active normals when |z|^2 <= DEPENDENT |a~_p|^2
+MOVABLE = 1e-9    # a row the jerk can move: |L scale| above this (below it is round-off, and S / |G| ~1e9
+                  # would leave the QP's answer to round-off: the row is one the arm cannot change)
 
 
 def dual_active_set(h: np.ndarray, c: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, int]:
@@ -120,8 +122,8 @@ class MultiRowQP:
         # rows that hold over the whole box constrain nothing; rows the arm cannot change hold or not
         worst = np.where(G > 0, G * xl, G * xu).sum(axis=1)
         norms = np.linalg.norm(G, axis=1)
-        live = (worst < S) & (norms > 1e-12)
-        stuck = (norms <= 1e-12) & (S > 0)
+        live = (worst < S) & (norms > MOVABLE)
+        stuck = (norms <= MOVABLE) & (S > 0)
         G, S, distances, norms = G[live] / norms[live, None], S[live] / norms[live], distances[live], norms[live]
         m = len(S)
         c = -(self.h * x_nom)

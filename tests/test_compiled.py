@@ -617,6 +617,32 @@ def test_no_qp_is_reported_solved_with_its_active_rows_drifted_off():
             assert np.all(L @ b >= S - 1e-6 * np.abs(S).max())
 
 
+def test_a_row_the_jerk_cannot_move_neither_fails_the_relaxed_qp_nor_flips_its_command():
+    """Tick 329 of approach_retreat (guard), as the reference and the compiled tick posed it (their
+    inputs 6e-13 apart, `tests/data/qp_roundoff_row.npz`): one row's normal is round-off (|G| ~6e-12
+    in the scaled units) and needs a slack of ~1e9. Taken into the relaxed QP, it left that QP's
+    answer to round-off: one side's missed HOLDS and fell back to a corner of U (122 rad/s^3 on
+    joint 4), the other's solved, and the two runs parted. Such a row is one the arm cannot change
+    (`jssa.multi.MOVABLE`): both inputs and both solvers give the same command."""
+    from pathlib import Path
+
+    from jssa.compiled_qp import CompiledMultiRowQP
+    from jssa.multi import MultiRowQP
+
+    data = np.load(Path(__file__).parent / "data" / "qp_roundoff_row.npz")
+    ref = MultiRowQP(6, data["scale"])
+    fast = CompiledMultiRowQP(ref)
+    answers = []
+    for i in range(2):
+        problem = [data[f"{name}_{i}"] for name in ("u_nom", "L", "S", "distances", "lo", "hi")]
+        for solver in (ref, fast):
+            u, flagged = solver.solve(*problem)
+            assert flagged   # (the rows conflict: relaxed)
+            answers.append(u)
+    for u in answers[1:]:
+        np.testing.assert_allclose(u, answers[0], rtol=0, atol=1e-6 * data["hi_0"].max())
+
+
 def test_the_compiled_tool_position_is_pinocchio_s(robot, rng):
     ik = compiled.tool_ik(robot)
     for _ in range(30):
