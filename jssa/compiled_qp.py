@@ -10,6 +10,9 @@ how close its pair is. The kernel takes the reference's active-set steps, keepin
 factorisation of the active normals (at most 6 + m of them) from step to step where the reference
 factorises them afresh. The Python MultiRowQP stays the reference (`--backend reference`);
 they agree to round-off (`tests/test_compiled.py`).
+
+The paper's single pair has one row: its QP (14) (`jssa.safety.SafeControlQP`, V diagonal) is
+`safe_control_qp`, the exact walk of `jssa.safety.one_row_qp` (`tests/test_safety.py`).
 """
 
 from __future__ import annotations
@@ -276,11 +279,115 @@ class CompiledMultiRowQP:
         return u, bool(infeasible)
 
 
+# ---- the one-row QP (14) of the paper's single pair (jssa.safety.SafeControlQP, V diagonal) ----
+@njit(cache=True, nogil=True)
+def _one_row_qp(h, x_nom, g, s, xl, xu, x):
+    """`jssa.safety.one_row_qp` by the same walk along its kinks: writes the minimiser into x."""
+    n = h.shape[0]
+    f = 0.0
+    for i in range(n):
+        x[i] = min(max(x_nom[i], xl[i]), xu[i])
+        f += g[i] * x[i]
+    if f >= s:
+        return
+    slope = 0.0
+    at = np.empty(2 * n)
+    dw = np.empty(2 * n)
+    m = 0
+    for i in range(n):
+        gi = g[i]
+        if gi == 0.0:
+            continue
+        behind, ahead = (xl[i], xu[i]) if gi > 0.0 else (xu[i], xl[i])
+        start, stop = (behind - x_nom[i]) * h[i] / gi, (ahead - x_nom[i]) * h[i] / gi
+        if stop <= 0.0:
+            continue
+        w = gi * gi / h[i]
+        if start <= 0.0:
+            slope += w
+        else:
+            at[m], dw[m] = start, w
+            m += 1
+        if stop < math.inf:
+            at[m], dw[m] = stop, -w
+            m += 1
+    order = np.argsort(at[:m], kind="mergesort")
+    lam = 0.0
+    for j in range(m):
+        a, d = at[order[j]], dw[order[j]]
+        if slope > 0.0 and f + slope * (a - lam) >= s:
+            break
+        f += slope * (a - lam)
+        lam, slope = a, slope + d
+    if slope <= 0.0:   # (round-off at the best corner)
+        for i in range(n):
+            x[i] = xu[i] if g[i] > 0.0 else xl[i] if g[i] < 0.0 else x[i]
+        return
+    lam += (s - f) / slope
+    for i in range(n):
+        x[i] = min(max(x_nom[i] + lam * g[i] / h[i], xl[i]), xu[i])
+
+
+@njit(cache=True, nogil=True)
+def safe_control_qp(u_nom, L, S, lo, hi, scale, h, slack_weight):
+    """`jssa.safety.SafeControlQP.solve` with V diagonal (h: the Hessian's diagonal in x = u /
+    scale) in one kernel: (u, infeasible)."""
+    n = u_nom.shape[0]
+    x_nom, xl, xu, g = np.empty(n + 1), np.empty(n + 1), np.empty(n + 1), np.empty(n + 1)
+    best, norm2 = 0.0, 0.0
+    for i in range(n):
+        x_nom[i], xl[i], xu[i], g[i] = u_nom[i] / scale[i], lo[i] / scale[i], hi[i] / scale[i], L[i] * scale[i]
+        best += g[i] * (xu[i] if g[i] > 0 else xl[i])
+        norm2 += g[i] * g[i]
+    u = np.empty(n)
+    x = np.empty(n + 1)
+    if best >= S:
+        if norm2 == 0.0:   # no control authority, and the constraint holds (S <= 0)
+            for i in range(n):
+                u[i] = min(max(u_nom[i], lo[i]), hi[i])
+            return u, False
+        norm = math.sqrt(norm2)
+        for i in range(n):
+            g[i] /= norm
+        _one_row_qp(h, x_nom[:n], g[:n], S / norm, xl[:n], xu[:n], x[:n])
+        infeasible = False
+    else:   # relaxed: the slack s >= 0 one more variable, costing slack_weight s^2
+        hr = np.empty(n + 1)
+        hr[:n] = h
+        hr[n] = 2.0 * slack_weight
+        x_nom[n], g[n], xl[n], xu[n] = 0.0, 1.0, 0.0, math.inf
+        _one_row_qp(hr, x_nom, g, S, xl, xu, x)
+        infeasible = True
+    for i in range(n):
+        u[i] = min(max(x[i] * scale[i], lo[i]), hi[i])
+    return u, infeasible
+
+
+class CompiledSafeControlQP:
+    """`jssa.safety.SafeControlQP`'s face (`solve`) for V diagonal, its kernel `safe_control_qp`."""
+
+    def __init__(self, reference):
+        if reference.h is None:
+            raise ValueError("the compiled one-row QP needs V diagonal")
+        self.n = reference.n
+        self.scale = np.ascontiguousarray(reference.scale, dtype=float)
+        self.h = np.ascontiguousarray(reference.h, dtype=float)
+        self.slack_weight = float(reference.slack_weight)
+
+    def solve(self, u_nom, L, S, lo, hi) -> tuple[np.ndarray, bool]:
+        u, infeasible = safe_control_qp(np.ascontiguousarray(u_nom, dtype=float), np.ascontiguousarray(L, dtype=float),
+                                        float(S), np.ascontiguousarray(lo, dtype=float),
+                                        np.ascontiguousarray(hi, dtype=float), self.scale, self.h, self.slack_weight)
+        return u, bool(infeasible)
+
+
 def warm_up() -> None:
-    """Compile the kernel (or load it from the disk cache): a QP whose rows can be met and one
-    whose rows cannot."""
+    """Compile the kernels (or load them from the disk cache): a QP whose rows can be met and one
+    whose rows cannot, of both kernels."""
     n = 6
     scale, P = np.ones(n), np.full(n, 2.0)
     L = np.vstack([np.eye(n)[0], -np.eye(n)[0]])
     for S in (np.array([0.5, -0.6]), np.array([0.5, 0.5])):
         multi_row_qp(np.zeros(n), L, S, np.array([0.1, 0.2]), -np.ones(n), np.ones(n), scale, P, 1e4, 0.1)
+    for S in (0.5, 2.0):   # (the one-row QP: a row that can be met, and one that cannot)
+        safe_control_qp(np.zeros(n), np.eye(n)[0], S, -np.ones(n), np.ones(n), scale, P, 1e4)

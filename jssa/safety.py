@@ -285,8 +285,50 @@ def admissible_jerk(ddq: np.ndarray, limits: Limits, tau: float, q: np.ndarray |
 
 
 # ---- the safe control (14) ------------------------------------------------------------------
+def one_row_qp(h: np.ndarray, x_nom: np.ndarray, g: np.ndarray, s: float, xl: np.ndarray,
+               xu: np.ndarray) -> np.ndarray:
+    """min sum_i h_i (x_i - x_nom_i)^2 / 2  s.t.  g' x >= s,  xl <= x <= xu (h > 0), exactly, for
+    a row that some x in the box meets. Its KKT conditions give x(lam) = clip(x_nom + lam g / h,
+    xl, xu) with the row's multiplier lam >= 0, and f(lam) = g' x(lam) rises with lam, piecewise
+    linearly: variable i moves, adding g_i^2 / h_i to the slope, from the lam where it leaves the
+    bound behind it to the lam where it reaches the one ahead. lam = 0 if the clipped nominal
+    meets the row, else the lam where f(lam) = s, found by walking those kinks. xu may be inf
+    (a slack). (A few floats: plain Python beats numpy's dispatch here.)"""
+    x = np.minimum(np.maximum(x_nom, xl), xu)
+    f = float(g @ x)
+    if f >= s:
+        return x
+    slope, kinks = 0.0, []
+    for gi, hi, xi, lo_i, up_i in zip(g.tolist(), h.tolist(), x_nom.tolist(), xl.tolist(), xu.tolist()):
+        if gi == 0.0:
+            continue
+        behind, ahead = (lo_i, up_i) if gi > 0.0 else (up_i, lo_i)
+        start, stop = (behind - xi) * hi / gi, (ahead - xi) * hi / gi   # start <= stop
+        if stop <= 0.0:
+            continue                  # at the bound ahead already: it stays there
+        w = gi * gi / hi
+        if start <= 0.0:
+            slope += w
+        else:
+            kinks.append((start, w))
+        if stop < math.inf:
+            kinks.append((stop, -w))
+    kinks.sort()
+    lam = 0.0
+    for at, dw in kinks:
+        if slope > 0.0 and f + slope * (at - lam) >= s:
+            break
+        f += slope * (at - lam)
+        lam, slope = at, slope + dw
+    if slope <= 0.0:   # (round-off at the best corner)
+        return np.where(g > 0.0, xu, np.where(g < 0.0, xl, x))
+    lam += (s - f) / slope
+    return np.minimum(np.maximum(x_nom + lam * g / h, xl), xu)
+
+
 class SafeControlQP:
-    """Safe control (14): min (u - u_nom)' V (u - u_nom) s.t. L u >= S, lo <= u <= hi, with piqp.
+    """Safe control (14): min (u - u_nom)' V (u - u_nom) s.t. L u >= S, lo <= u <= hi: exactly
+(`one_row_qp`) when V is diagonal (the default, V = I), else with piqp.
 
     The variables are scaled by `scale` (the jerk bound), x = u / scale, so the box is about
     [-1, 1] and the cost is normalised to a mean diagonal of one. When no u in the box meets the
@@ -322,15 +364,41 @@ class SafeControlQP:
         self.relaxed.setup(np.asfortranarray(Pr), np.zeros(n + 1), None, None, self._Gr, self._h, inf,
                            np.r_[-np.ones(n), 0.0], np.r_[np.ones(n), np.inf])
         self.last_status = None
+        self.slack_weight = float(slack_weight)
+        # V diagonal (the default, V = I): both problems solved exactly (`one_row_qp`), else piqp
+        self.h = np.diagonal(self.P).copy() if np.count_nonzero(self.P - np.diag(np.diagonal(self.P))) == 0 else None
+        self._kernel = None
+
+    def use_compiled(self, on: bool) -> None:
+        """Solve with the compiled kernel (`jssa.compiled_qp.CompiledSafeControlQP`, the same
+        exact solve) when V is diagonal; off: this class's own Python (the reference)."""
+        self._kernel = None
+        if on and self.h is not None:
+            from .compiled_qp import CompiledSafeControlQP
+
+            self._kernel = CompiledSafeControlQP(self)
 
     def solve(self, u_nom, L, S, lo, hi) -> tuple[np.ndarray, bool]:
         """Returns (u, infeasible). u always lies in [lo, hi]."""
+        if self._kernel is not None:
+            return self._kernel.solve(u_nom, L, S, lo, hi)
         sc = self.scale
         x_nom, xl, xu = u_nom / sc, lo / sc, hi / sc
         Lx = L * sc
-        c = -(self.P @ x_nom)
         # the most L x reaches in the box: each variable at the bound its coefficient favours
         best = sum(l * (h if l > 0 else w) for l, w, h in zip(Lx.tolist(), xl.tolist(), xu.tolist()))
+        if self.h is not None:
+            if best >= S:
+                norm = math.sqrt(float(Lx @ Lx))
+                if norm == 0.0:  # no control authority, and the constraint holds (S <= 0)
+                    return np.minimum(np.maximum(u_nom, lo), hi), False
+                x = one_row_qp(self.h, x_nom, Lx / norm, S / norm, xl, xu)
+                return np.minimum(np.maximum(x * sc, lo), hi), False
+            # relaxed: the slack s >= 0 one more variable, costing slack_weight s^2
+            x = one_row_qp(np.append(self.h, 2.0 * self.slack_weight), np.append(x_nom, 0.0), np.append(Lx, 1.0),
+                           S, np.append(xl, 0.0), np.append(xu, math.inf))
+            return np.minimum(np.maximum(x[:self.n] * sc, lo), hi), True
+        c = -(self.P @ x_nom)
         if best >= S:
             norm = math.sqrt(float(Lx @ Lx))  # unit row: better conditioned
             if norm == 0.0:  # no control authority, and the constraint holds (S <= 0)
@@ -415,7 +483,8 @@ class SafetyFilter:
     def use_compiled(self, chain) -> None:
         """Compute the critical point's kinematics (10) and U (`jerk_box`) on `chain` (a
         `jssa.compiled.SerialChain`: the same figures to about 1e-12, U bit for bit) instead of by
-        pinocchio and numpy; None: the reference."""
+        pinocchio and numpy, and solve the QP (14) compiled; None: the reference."""
+        self.qp.use_compiled(chain is not None)   # (the QP (14) too)
         if chain is None:
             self._point = self.robot.point_kinematics
             self.jerk_box = lambda q, dq, ddq: admissible_jerk(ddq, self.robot.limits, self.tau, q, dq)

@@ -855,3 +855,42 @@ def test_every_filter_gives_a_finite_command_inside_u_at_d_zero_and_at_coinciden
         for dq, ddq in ((np.zeros(6), np.zeros(6)), moving_state_near_home(rng, robot)[1:]):
             u_nom = rng.uniform(-2.0, 2.0, 6) * robot.limits.jerk
             assert_valid_output(f(q, dq, ddq, u_nom, p), q, dq, ddq, robot.limits)
+
+
+@pytest.mark.parametrize("relaxed", [False, True])
+def test_the_one_row_qp_is_solved_exactly_and_the_compiled_kernel_is_the_reference(robot, rng, relaxed):
+    """V diagonal (the default): `one_row_qp`'s walk along the kinks of x(lam). Where the row can
+    be met, the command is the projection on the half-space and the box to round-off (piqp's
+    interior point, the solver before, to ~1e-5 of the bound); where it cannot, it meets the
+    relaxed problem's KKT conditions: u = clip(u_nom + mu L / (h scale), U) with the slack
+    s = max(S - L u, 0) = mu / (2 slack_weight) in the scaled units. The compiled kernel
+    (`jssa.compiled_qp.safe_control_qp`) gives the same command to 1e-12 of the bound."""
+    jmax = robot.limits.jerk
+    qp = SafeControlQP(6, jmax)
+    assert qp.h is not None
+    for _ in range(200):
+        if relaxed:
+            u_nom, L, S, lo, hi, _ = infeasible_problem(rng, jmax)
+        else:
+            u_nom, L, S, lo, hi = random_feasible_problem(rng, jmax)
+        if rng.random() < 0.3:   # (a nominal outside U, and joints the row does not depend on)
+            u_nom = u_nom * 3.0
+            L = np.where(rng.random(6) < 0.3, 0.0, L)
+            best = box_best(L, lo, hi)
+            S = best + abs(best) * 0.5 + 1e-3 if relaxed else min(S, best - 1e-3 * abs(best))
+        qp.use_compiled(False)
+        u, infeasible = qp.solve(u_nom, L, S, lo, hi)
+        qp.use_compiled(True)
+        u_fast, infeasible_fast = qp.solve(u_nom, L, S, lo, hi)
+        assert infeasible == infeasible_fast == relaxed
+        np.testing.assert_allclose(u_fast, u, rtol=0, atol=1e-12 * jmax.max())
+        assert np.all(u >= lo) and np.all(u <= hi)
+        if not relaxed:
+            np.testing.assert_allclose(u, project_halfspace_box(u_nom, L, S, lo, hi), rtol=0, atol=1e-9 * jmax.max())
+        else:   # KKT of min |x - x_nom|^2_h / 2 + w s^2, L x + s >= S, x in the box, s >= 0 (x = u / jmax)
+            x, g = u / jmax, L * jmax
+            s = S - g @ x
+            assert s > 0
+            mu = 2.0 * SLACK_WEIGHT * s
+            np.testing.assert_allclose(x, np.clip(u_nom / jmax + mu * g / qp.h, lo / jmax, hi / jmax), rtol=0, atol=1e-9)
+    qp.use_compiled(False)
