@@ -324,8 +324,6 @@ class Controller:
         # human: capsules and the velocity of their endpoints (for the prediction (4); clipped per
         # axis to the original's +-0.1 m/s with `human_velocity_clip`)
         segments, vel = self.humans(poses, tau)
-        v_hand = vel[2, 1]
-        hand_speed = math.sqrt(float(v_hand @ v_hand))  # |v| (np.linalg.norm: the same sum, slower)
 
         # host: the next plan when a task plan ran through and reached its goal (a plan the
         # filter changed is planned again toward the same goal), or a plan when asked for (a
@@ -338,8 +336,11 @@ class Controller:
                 self.task.finished_plan(self.buffer.plan)
             self.buffer.clear()
             self.host_due = t
-        if self.task.follows_hand and self.task.wants_replan(self.state, hand, hand_speed) and self.host_due is None:
-            self.host_due = t + self.config.host_delay
+        if self.task.follows_hand:
+            v_hand = vel[2, 1].tolist()
+            hand_speed = math.sqrt(v_hand[0] ** 2 + v_hand[1] ** 2 + v_hand[2] ** 2)  # |v| (m/s)
+            if self.task.wants_replan(self.state, hand, hand_speed) and self.host_due is None:
+                self.host_due = t + self.config.host_delay
         if self.host_due is not None and t >= self.host_due - 1e-12 and not lost and (guarded or not self.was_active):
             # (--paper: a plan that arrives while the filter is acting waits until it lets go;
             # the guard loads it at once, and its filter and shield guard it)
@@ -393,8 +394,7 @@ class Controller:
             u, braked = self.shield(self._x_k, out.u, *bounds, segments, vel, pair.distance)
         action = out.active or braked
         t2 = time.perf_counter()
-        d_pairs = self.distance.person_distances()   # every robot x person pair at x_k (m)
-        d_person = float(d_pairs.min())
+        d_person = self.distance.closest_person_distance()   # of every robot x person pair at x_k (m)
 
         self.q, self.dq, self.ddq = self._integrate(self.q, self.dq, self.ddq, u, tau)
 
@@ -412,7 +412,7 @@ class Controller:
             if replan:
                 self._replan_pending = False
             # (someone within d_min already: no plan from a moving arm, it comes to rest first)
-            inside = self._someone_inside(d_pairs, d_person)
+            inside = self._someone_inside(None, d_person)
             rolling = action and not inside and self.k - self._last_host_plan >= g.ticks(g.replan_time, tau)
             if (replan or rolling) and self.host_due is None and not lost and not inside:
                 # go on toward the goal from where the arm is: the host plans again from this
@@ -434,7 +434,7 @@ class Controller:
         self.was_active = action
         if out.infeasible:
             self.infeasible_count += 1
-        violation = self._who_moved(d_pairs, d_person, segments, vel)
+        violation = self._who_moved(None, d_person, segments, vel)
         self.k += 1
         return Tick(
             k=self.k - 1, t=t, q=self.q, dq=self.dq, ddq=self.ddq, u_nominal=u_nom, u=u, pair=pair,
@@ -451,14 +451,17 @@ class Controller:
         the caller has them): then no new plan moves the arm (it rests until they are out; the
         rows still act), where a plan from a moving arm or one that keeps only the closest pair's
         distance can push the arm into another part of a person it is inside of."""
+        d_min = self.config.params.d_min
+        handover = self.task.name == "handover"   # (the receiving hand is the goal, not a person in the way)
+        if d_person is not None and not handover:
+            return d_person < d_min
         if d is None:
             if self.distance._distances is None:
                 return False
             d = self.distance.person_distances()
-        d_min = self.config.params.d_min
-        if self.task.name == "handover":  # the receiving hand is the goal, not a person in the way
+        if handover:
             return float(d[self._not_hand_pair].min()) < d_min
-        return (float(d.min()) if d_person is None else d_person) < d_min
+        return float(d.min()) < d_min
 
     def _plan_is_clear(self, plan: Plan, segments: np.ndarray) -> bool:
         """Whether a plan may be loaded: its path never brings the arm closer to a person (as
@@ -472,11 +475,13 @@ class Controller:
     def _who_moved(self, d: np.ndarray, d_person: float, segments: np.ndarray, vel: np.ndarray) -> int:
         """Below d_min, who moved into whom: ROBOT_CAUSED when the robot's point of some pair below
         d_min moves toward that person faster than ROBOT_SPEED_TOWARD (the state of the same x_k),
-        else HUMAN_CAUSED. `d`: every robot x person pair's distance at x_k (m), `d_person` the
-        least of them."""
+        else HUMAN_CAUSED. `d`: every robot x person pair's distance at x_k (m; None: the last
+        critical pair's), `d_person` the least of them."""
         d_min = self.config.params.d_min
         if not d_person < d_min:
             return NO_VIOLATION
+        if d is None:
+            d = self.distance.person_distances()
         rows = self.distance.compiled_rows
         if self._moves_toward is not None and rows is not None:
             moved = self._moves_toward(rows, d, d_min, self._x_k[0], self._x_k[1], ROBOT_SPEED_TOWARD)

@@ -211,6 +211,7 @@ class DistanceModel:
         self.pair_human_row = np.array([human_index(a, per) if a < OBSTACLE_ID_OFFSET else -1
                                         for _, a, _ in self.pair_info], dtype=int)
         self.person_pair = self.pair_human_row >= 0
+        self._person_k = np.flatnonzero(self.person_pair)
         self.movable_pair = self.movable[self.pair_robot]
         self.geom_model = gm
         self.geom_data = gm.createData()
@@ -350,6 +351,13 @@ class DistanceModel:
         if self._distances is None:
             self._distances = np.array([r.min_distance for r in self.geom_data.distanceResults])
         return self._distances
+
+    def closest_person_distance(self) -> float:
+        """The least robot x person surface distance (m; inf without people), from the last
+        `critical_pair` call (`person_distances().min()`, without the array)."""
+        if self._person_k.size == 0:
+            return math.inf
+        return float(self.distances()[self._person_k].min())
 
     def person_distances(self) -> np.ndarray:
         """The surface distance of every robot x person pair (m, inf for the fixture pairs), from
