@@ -216,7 +216,8 @@ def render(results: dict) -> str:
                "already moves fast and the jerk drift of its own motion outweighs what the jerk bound can "
                "undo, and points that can barely move along the normal. At half the limits (the planner's "
                "speed scale) the share falls to a few percent (`jssa verify-index --speed-fraction 0.5 "
-               "--acc-fraction 0.5`). The sufficient condition in the README certifies lambda2 >= "
+               "--acc-fraction 0.5`). The sufficient condition (`jssa/feasibility/condition.py`, derived "
+               "in its docstring) certifies lambda2 >= "
                f"{line['intercept']:.2f} + {line['slope']:.3f} lambda1 for an arm nearly at rest "
                f"({line['draws']} draws, seed {line['seed']})."]
         md.append("")
