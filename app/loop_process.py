@@ -25,6 +25,7 @@ from __future__ import annotations
 import itertools
 import math
 import multiprocessing
+import os
 import pickle
 import queue
 import signal
@@ -54,6 +55,12 @@ SLOT = 12
 """Floats per person on the board: seq, world, t0, takeovers, x, y, yaw, has hand, hand x, y, z,
 and the time of a tracked person's latest fit (time.monotonic s; -inf before the first, NaN for
 a person the tracker does not drive)."""
+
+SERVER_NICE = 5
+"""How much the server process yields the CPU to its control process (nice increment): once the
+control process is spawned (at the server's priority), every thread of the server, viser's and
+rerun's among them and the ones it starts later, runs this much nicer, so that a busy GUI or
+stream waits for the tick and not the other way round (Linux; elsewhere nothing changes)."""
 
 START_TIMEOUT = 180.0
 """Longest the server waits for the control process to load the kernels and build its first
@@ -301,6 +308,21 @@ def _child(conn, raw, builder: ControllerBuilder, recipe: Recipe, task: str, tau
     sender.join(5.0)
 
 
+def yield_cpu_to(pid: int, increment: int) -> None:
+    """Renice every thread of this process (Linux: a thread's priority is its own, and a new
+    thread takes its creator's) to `increment` above process `pid`'s niceness, so that `pid` runs
+    first when both want the CPU. Does nothing where the threads cannot be listed or reniced."""
+    try:
+        target = min(os.getpriority(os.PRIO_PROCESS, pid) + increment, 19)
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                os.setpriority(os.PRIO_PROCESS, int(tid), max(target, os.getpriority(os.PRIO_PROCESS, int(tid))))
+            except OSError:   # (a thread that ended meanwhile)
+                pass
+    except (OSError, AttributeError):
+        pass
+
+
 class ProcessLoop:
     """The server's handle on the control loop in its own process: ControlLoop's face (what
     the GUI, the scene and the recordings read; the commands as futures), the work elsewhere.
@@ -338,6 +360,7 @@ class ProcessLoop:
                                    name="jssa-control", daemon=True)
         self.process.start()
         child.close()
+        yield_cpu_to(self.process.pid, SERVER_NICE)
         self._receiver = threading.Thread(target=self._receive, name="jssa-receive", daemon=True)
         self._receiver.start()
 

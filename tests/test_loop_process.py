@@ -8,6 +8,7 @@ import math
 import multiprocessing
 import os
 import signal
+import sys
 import time
 
 import numpy as np
@@ -15,7 +16,7 @@ import pytest
 
 from app.control import FaultEvent, ControllerBuilder, Recipe, SetPaused, SetSafety, TickRecord
 from app.inputs import HumanInput, People
-from app.loop_process import BoardPeople, PoseBoard, ProcessLoop
+from app.loop_process import SERVER_NICE, BoardPeople, PoseBoard, ProcessLoop
 from app.world import RobotSpec, default_scenario, load_cell, with_people
 from jssa.guard import default_params
 from jssa.human import HumanPose, HumanShape
@@ -181,6 +182,10 @@ def test_the_server_steers_a_spawned_control_process_and_sees_it_die():
     loop = ProcessLoop(builder, Recipe(sc, "jssa", params, "guard"), people, got.append, task=sc.task)
     try:
         loop.start()
+        if sys.platform == "linux":   # the server's threads (this process's) yield the CPU to the ticks
+            control = os.getpriority(os.PRIO_PROCESS, loop.process.pid)
+            server = [os.getpriority(os.PRIO_PROCESS, int(tid)) for tid in os.listdir("/proc/self/task")]
+            assert min(server) >= min(control + SERVER_NICE, 19) > control
         rec = wait_until("the first ticks", lambda: loop.latest is not None and loop.latest.seq > 10 and loop.latest)
         assert (rec.pose.x, rec.pose.y) == (1.4, 0.3)
         assert first.move_body((1.35, 0.25, 0.0), (0.0, 0.0, 0.0, 1.0)).accepted
