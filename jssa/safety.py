@@ -328,7 +328,7 @@ def one_row_qp(h: np.ndarray, x_nom: np.ndarray, g: np.ndarray, s: float, xl: np
 
 class SafeControlQP:
     """Safe control (14): min (u - u_nom)' V (u - u_nom) s.t. L u >= S, lo <= u <= hi: exactly
-(`one_row_qp`) when V is diagonal (the default, V = I), else with piqp.
+    (`one_row_qp`) when V is diagonal (the default, V = I), else with piqp.
 
     The variables are scaled by `scale` (the jerk bound), x = u / scale, so the box is about
     [-1, 1] and the cost is normalised to a mean diagonal of one. When no u in the box meets the
@@ -348,6 +348,15 @@ class SafeControlQP:
         D = np.diag(self.scale)
         P = D @ V @ D
         self.P = np.asfortranarray(2.0 * P / np.mean(np.diag(P)))
+        self.slack_weight = float(slack_weight)
+        # V diagonal (the default, V = I): both problems solved exactly (`one_row_qp`), else piqp
+        self.h = np.diagonal(self.P).copy() if np.count_nonzero(self.P - np.diag(np.diagonal(self.P))) == 0 else None
+        self._kernel = None
+        if self.h is None:
+            self._setup_piqp(n)
+
+    def _setup_piqp(self, n: int) -> None:
+        """piqp's two problems, for a non-diagonal V: the row (unit normal) and the relaxed one."""
         self._G = np.zeros((1, n), order="F")
         self._h = np.zeros(1)
         inf = np.array([np.inf])
@@ -356,18 +365,13 @@ class SafeControlQP:
         self.qp.setup(self.P, np.zeros(n), None, None, self._G, self._h, inf, -np.ones(n), np.ones(n))
         Pr = np.zeros((n + 1, n + 1))
         Pr[:n, :n] = self.P
-        Pr[n, n] = 2.0 * slack_weight
+        Pr[n, n] = 2.0 * self.slack_weight
         self._Gr = np.zeros((1, n + 1), order="F")
         self._Gr[0, n] = 1.0
         self.relaxed = piqp.DenseSolver()
         self.relaxed.settings.verbose = False
         self.relaxed.setup(np.asfortranarray(Pr), np.zeros(n + 1), None, None, self._Gr, self._h, inf,
                            np.r_[-np.ones(n), 0.0], np.r_[np.ones(n), np.inf])
-        self.last_status = None
-        self.slack_weight = float(slack_weight)
-        # V diagonal (the default, V = I): both problems solved exactly (`one_row_qp`), else piqp
-        self.h = np.diagonal(self.P).copy() if np.count_nonzero(self.P - np.diag(np.diagonal(self.P))) == 0 else None
-        self._kernel = None
 
     def use_compiled(self, on: bool) -> None:
         """Solve with the compiled kernel (`jssa.compiled_qp.CompiledSafeControlQP`, the same
@@ -387,36 +391,28 @@ class SafeControlQP:
         Lx = L * sc
         # the most L x reaches in the box: each variable at the bound its coefficient favours
         best = sum(l * (h if l > 0 else w) for l, w, h in zip(Lx.tolist(), xl.tolist(), xu.tolist()))
-        if self.h is not None:
-            if best >= S:
-                norm = math.sqrt(float(Lx @ Lx))
-                if norm == 0.0:  # no control authority, and the constraint holds (S <= 0)
-                    return np.minimum(np.maximum(u_nom, lo), hi), False
-                x = one_row_qp(self.h, x_nom, Lx / norm, S / norm, xl, xu)
-                return np.minimum(np.maximum(x * sc, lo), hi), False
-            # relaxed: the slack s >= 0 one more variable, costing slack_weight s^2
-            x = one_row_qp(np.append(self.h, 2.0 * self.slack_weight), np.append(x_nom, 0.0), np.append(Lx, 1.0),
-                           S, np.append(xl, 0.0), np.append(xu, math.inf))
-            return np.minimum(np.maximum(x[:self.n] * sc, lo), hi), True
-        c = -(self.P @ x_nom)
         if best >= S:
             norm = math.sqrt(float(Lx @ Lx))  # unit row: better conditioned
             if norm == 0.0:  # no control authority, and the constraint holds (S <= 0)
                 return np.minimum(np.maximum(u_nom, lo), hi), False
+            if self.h is not None:
+                x = one_row_qp(self.h, x_nom, Lx / norm, S / norm, xl, xu)
+                return np.minimum(np.maximum(x * sc, lo), hi), False
             self._G[0] = Lx / norm
             self._h[0] = S / norm
-            self.qp.update(c=c, G=self._G, h_l=self._h, x_l=xl, x_u=xu)
-            status = self.qp.solve()
-            self.last_status = status
-            if status == piqp.PIQP_SOLVED:
+            self.qp.update(c=-(self.P @ x_nom), G=self._G, h_l=self._h, x_l=xl, x_u=xu)
+            if self.qp.solve() == piqp.PIQP_SOLVED:
                 return np.minimum(np.maximum(self.qp.result.x * sc, lo), hi), False
+        # relaxed: the slack s >= 0 one more variable, costing slack_weight s^2
+        if self.h is not None:
+            x = one_row_qp(np.append(self.h, 2.0 * self.slack_weight), np.append(x_nom, 0.0), np.append(Lx, 1.0),
+                           S, np.append(xl, 0.0), np.append(xu, math.inf))
+            return np.minimum(np.maximum(x[:self.n] * sc, lo), hi), True
         self._Gr[0, : self.n] = Lx
         self._h[0] = S
-        self.relaxed.update(c=np.concatenate((c, (0.0,))), G=self._Gr, h_l=self._h,
+        self.relaxed.update(c=np.concatenate((-(self.P @ x_nom), (0.0,))), G=self._Gr, h_l=self._h,
                             x_l=np.concatenate((xl, (0.0,))), x_u=np.concatenate((xu, (np.inf,))))
-        status = self.relaxed.solve()
-        self.last_status = status
-        if status == piqp.PIQP_SOLVED:
+        if self.relaxed.solve() == piqp.PIQP_SOLVED:
             return np.minimum(np.maximum(self.relaxed.result.x[: self.n] * sc, lo), hi), True
         # the LP on the box: the vertex that maximises L u
         return np.where(Lx > 0, hi, lo), True
